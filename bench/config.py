@@ -1,0 +1,61 @@
+"""Parameter overrides: defaults < config file < ``--set section.key=value``.
+
+Sections are method names (``orb_lk``) or back-end sections (``fusion``). The effective
+parameters are what each result records.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bench.errors import ParameterError
+
+Overrides = dict[str, dict[str, Any]]
+
+
+def parse_set(items: Iterable[str]) -> Overrides:
+    """``["orb_lk.n_features=800"]`` -> ``{"orb_lk": {"n_features": 800}}``.
+
+    Values are parsed as YAML scalars, so ``800`` is an int, ``0.5`` a float, ``true`` a bool.
+    """
+    out: Overrides = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        section, dot, param = key.strip().partition(".")
+        if not sep or not dot or not section or not param:
+            raise ParameterError(f"--set expects section.key=value, got {item!r}")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as exc:
+            raise ParameterError(f"--set {item!r}: cannot parse value ({exc})") from exc
+        out.setdefault(section, {})[param] = value
+    return out
+
+
+def load_file(path: str | Path) -> Overrides:
+    """A YAML or JSON file mapping section -> {key: value}."""
+    p = Path(path)
+    if not p.is_file():
+        raise ParameterError(f"{p}: config file not found")
+    try:
+        data = json.loads(p.read_text()) if p.suffix == ".json" else yaml.safe_load(p.read_text())
+    except (ValueError, yaml.YAMLError) as exc:
+        raise ParameterError(f"{p}: cannot parse config ({exc})") from exc
+    data = data or {}
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        raise ParameterError(f"{p}: config must map section names to key: value mappings")
+    return {str(k): dict(v) for k, v in data.items()}
+
+
+def merge(*layers: Overrides) -> Overrides:
+    """Later layers win, key by key."""
+    out: Overrides = {}
+    for layer in layers:
+        for section, params in layer.items():
+            out.setdefault(section, {}).update(params)
+    return out

@@ -1,0 +1,182 @@
+"""The one velocity-estimator interface every method implements.
+
+A method is one class deriving from :class:`VelocityEstimator`:
+
+* ``name``, ``description`` and ``default_conf`` (its parameters, all in one dict);
+* ``reset(calib)``: called once per log with the camera calibration;
+* ``process(frame) -> Measurement``: called for every frame in time order. This is the
+  only timed part (image in memory -> measurement out).
+
+A front-end that tracks pixels returns ``disp_px`` (mean displacement, thesis eq. 15)
+and optionally per-feature ``points_px`` / ``flow_px``; the shared back-end turns it
+into metric velocity (eq. 16), removes rotation (eq. 17-18) and chains frames
+(eq. 1-5). A method that estimates velocity another way fills ``v_camera_mps`` and the
+back-end uses it as is (no eq. 16), still applying the frame chain.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, ClassVar
+
+import numpy as np
+
+from bench.calib import CameraCalib
+from bench.errors import ParameterError
+
+
+@dataclass(frozen=True)
+class ImuBatch:
+    """IMU samples in the body frame.
+
+    Attributes:
+        t_ns: ``(N,)`` int64 timestamps.
+        gyro_body_radps: ``(N, 3)`` angular rate, rad/s.
+        accel_body_mps2: ``(N, 3)`` specific force, m/s^2 (reads +9.81 up at rest).
+    """
+
+    t_ns: np.ndarray
+    gyro_body_radps: np.ndarray
+    accel_body_mps2: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @classmethod
+    def empty(cls) -> ImuBatch:
+        return cls(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame with the sensor context a method may use.
+
+    Attributes:
+        index: frame number in the log, from 0.
+        t_ns: exposure mid-point timestamp.
+        image: ``(H, W)`` uint8 grayscale image.
+        imu: IMU samples with ``t_prev_ns < t_ns <= t_ns`` (empty for the first frame).
+        range_m: latest range reading at or before ``t_ns`` (None if there is none).
+        range_t_ns: timestamp of that reading (None if there is none).
+        dt_s: time since the previous frame (None for the first frame).
+    """
+
+    index: int
+    t_ns: int
+    image: np.ndarray
+    imu: ImuBatch
+    range_m: float | None = None
+    range_t_ns: int | None = None
+    dt_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a method returns for one frame (previous frame -> this frame).
+
+    Attributes:
+        t_ns: timestamp of the frame it belongs to.
+        valid: False when the method has no estimate (first frame, too few features, ...).
+        disp_px: ``(2,)`` mean feature displacement ``(du, dv)`` in pixels from the
+            previous frame to this one (thesis eq. 15), or None.
+        v_camera_mps: ``(2,)`` planar camera-frame velocity ``(vx, vy)`` if the method
+            estimates velocity itself (bypasses eq. 16-18), else None.
+        n_detected: candidate features found in the previous frame.
+        n_selected: candidates kept for tracking (== n_detected without pruning).
+        n_tracked: features tracked successfully into this frame.
+        points_px: ``(N, 2)`` positions in the previous frame of the tracked features.
+        flow_px: ``(N, 2)`` their displacements into this frame (enables exact derotation).
+        scores: ``(N,)`` per-feature scores (e.g. a CNN's), if any.
+        sigma_px: 1-sigma uncertainty of ``disp_px`` per axis, if the method knows it.
+        diagnostics: scalar diagnostics (e.g. ``tau`` of an adaptive threshold).
+        extras: larger optional per-frame data for figures (e.g. all candidate points).
+    """
+
+    t_ns: int
+    valid: bool
+    disp_px: np.ndarray | None = None
+    v_camera_mps: np.ndarray | None = None
+    n_detected: int = 0
+    n_selected: int = 0
+    n_tracked: int = 0
+    points_px: np.ndarray | None = None
+    flow_px: np.ndarray | None = None
+    scores: np.ndarray | None = None
+    sigma_px: np.ndarray | None = None
+    diagnostics: Mapping[str, float] = field(default_factory=dict)
+    extras: Mapping[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def invalid(cls, t_ns: int, **counts: Any) -> Measurement:
+        """A measurement that carries no estimate (counts and diagnostics may be given)."""
+        return cls(t_ns=t_ns, valid=False, **counts)
+
+
+def merge_conf(defaults: Mapping[str, Any], overrides: Mapping[str, Any] | None,
+               *, owner: str) -> Mapping[str, Any]:
+    """Defaults overlaid with ``overrides``, type-checked against the defaults.
+
+    Raises:
+        ParameterError: an override names an unknown key or has an incompatible type.
+    """
+    conf = dict(defaults)
+    for key, value in (overrides or {}).items():
+        if key not in defaults:
+            known = ", ".join(sorted(defaults)) or "none"
+            raise ParameterError(f"{owner} has no parameter '{key}' (known: {known})")
+        default = defaults[key]
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            value = float(value) if ok else value
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif default is None:
+            ok = True
+        else:
+            ok = isinstance(value, type(default))
+            if isinstance(default, tuple | list) and isinstance(value, tuple | list):
+                ok, value = True, type(default)(value)
+        if not ok:
+            raise ParameterError(
+                f"{owner}.{key} must be {type(default).__name__}, got {value!r}"
+            )
+        conf[key] = value
+    return MappingProxyType(conf)
+
+
+class VelocityEstimator:
+    """Base class of every method plug-in.
+
+    Subclasses set the class attributes and implement :meth:`reset` and :meth:`process`.
+    ``self.conf`` holds the effective parameters (read-only), ``self.calib`` the camera.
+    """
+
+    #: Short registry name, e.g. ``"orb_lk"``.
+    name: ClassVar[str] = ""
+    #: One line for ``bench list``.
+    description: ClassVar[str] = ""
+    #: Every parameter with its default value. Overrides must match the default's type.
+    default_conf: ClassVar[Mapping[str, Any]] = {}
+
+    def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
+        self.conf = merge_conf(self.default_conf, conf, owner=self.name or type(self).__name__)
+        self.calib: CameraCalib | None = None
+
+    def reset(self, calib: CameraCalib) -> None:
+        """Start a new log: forget previous frames, store the calibration."""
+        self.calib = calib
+
+    def process(self, frame: Frame) -> Measurement:
+        """Estimate motion from the previous frame to ``frame``. The timed call."""
+        raise NotImplementedError
+
+    def identity(self) -> dict[str, Any]:
+        """What besides ``conf`` determines results (e.g. weights hash, backend)."""
+        return {}
+
+    def close(self) -> None:
+        """Release resources (sessions, threads). Optional."""

@@ -1,0 +1,365 @@
+"""The on-disk log format (version 1): writer, streaming reader and validation.
+
+One flight is one folder::
+
+    meta.json         format, version, platform, rates, trajectory, speed, lighting, ...
+    calib.json        camera calibration, IMU / range / mocap specs (bench.calib.LogCalib)
+    frames.csv        t_ns,file                       one row per camera frame
+    frames/*.png      8-bit grayscale PNG, width x height of calib.json
+    imu.csv           t_ns,gyro_x_radps,gyro_y_radps,gyro_z_radps,
+                      accel_x_mps2,accel_y_mps2,accel_z_mps2          body frame
+    range.csv         t_ns,range_m                    valid readings only (dropouts omitted)
+    groundtruth.csv   t_ns,p_x_m,p_y_m,p_z_m,q_w,q_x,q_y,q_z[,v_x_mps,v_y_mps,v_z_mps]
+                      pose of the body in the mocap frame M; calib.json's mocap entry
+                      maps M to the world W
+
+All timestamps are int64 ns on one clock, strictly increasing per file. Opening a log
+validates everything except pixel data (PNG headers are checked: size and 8-bit gray);
+frames are decoded one at a time while streaming.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.signal import savgol_filter
+
+from bench.calib import LogCalib
+from bench.errors import LogError
+from bench.estimator import Frame, ImuBatch
+from bench.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from bench.trajectory import Trajectory
+
+FORMAT_NAME = "ofbench-log"
+FORMAT_VERSION = 1
+
+IMU_COLUMNS = ("t_ns", "gyro_x_radps", "gyro_y_radps", "gyro_z_radps",
+               "accel_x_mps2", "accel_y_mps2", "accel_z_mps2")
+RANGE_COLUMNS = ("t_ns", "range_m")
+GT_COLUMNS = ("t_ns", "p_x_m", "p_y_m", "p_z_m", "q_w", "q_x", "q_y", "q_z")
+GT_VEL_COLUMNS = ("v_x_mps", "v_y_mps", "v_z_mps")
+FRAME_COLUMNS = ("t_ns", "file")
+
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+# --------------------------------------------------------------------------- writing
+class LogWriter:
+    """Writes one log folder. Frames are streamed; the rest is written by :meth:`close`.
+
+    Use as a context manager; files appear under a temporary name and are moved into
+    place at the end, so an interrupted write never leaves a log that looks complete.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, calib: LogCalib,
+                 meta: Mapping[str, Any]) -> None:
+        self.path = Path(path)
+        self.tmp = self.path.with_name(self.path.name + ".partial")
+        if self.tmp.exists():
+            _rmtree(self.tmp)
+        (self.tmp / "frames").mkdir(parents=True)
+        self.calib = calib
+        self.meta = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, **dict(meta)}
+        self._frames: list[tuple[int, str]] = []
+
+    def add_frame(self, t_ns: int, image: np.ndarray) -> None:
+        """Append one ``(H, W)`` uint8 frame."""
+        cam = self.calib.camera
+        if image.dtype != np.uint8 or image.shape != (cam.height, cam.width):
+            raise LogError(f"frame at t_ns={t_ns}: expected uint8 {(cam.height, cam.width)}, "
+                           f"got {image.dtype} {image.shape}")
+        name = f"{len(self._frames):06d}.png"
+        if not cv2.imwrite(str(self.tmp / "frames" / name), image,
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+            raise LogError(f"could not write {self.tmp / 'frames' / name}")
+        self._frames.append((int(t_ns), name))
+
+    def close(self, *, imu: tuple[np.ndarray, np.ndarray], range_: tuple[np.ndarray, np.ndarray],
+              groundtruth: tuple[np.ndarray, np.ndarray]) -> Path:
+        """Write the sensor tables and move the log into place.
+
+        Each table is ``(t_ns int64 (N,), values (N, C))``, timestamps kept as integers
+        (epoch nanoseconds do not survive a float64 round trip).
+
+        Args:
+            imu: values ``(N, 6)``: gyro rad/s then accel m/s^2, body frame.
+            range_: values ``(M, 1)`` or ``(M,)``: range in metres.
+            groundtruth: values ``(K, 7)`` (p, q_wxyz) or ``(K, 10)`` (+ v), mocap frame.
+        """
+        _write_table(self.tmp / "frames.csv", FRAME_COLUMNS,
+                     [f"{t},{f}" for t, f in self._frames])
+        _write_numeric(self.tmp / "imu.csv", IMU_COLUMNS, *imu, "%.9g")
+        _write_numeric(self.tmp / "range.csv", RANGE_COLUMNS, *range_, "%.6f")
+        gt_cols = GT_COLUMNS + (GT_VEL_COLUMNS if np.shape(groundtruth[1])[1] == 10 else ())
+        _write_numeric(self.tmp / "groundtruth.csv", gt_cols, *groundtruth, "%.9g")
+        _write_json(self.tmp / "calib.json", self.calib.to_dict())
+        _write_json(self.tmp / "meta.json", self.meta)
+        if self.path.exists():
+            _rmtree(self.path)
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and self.tmp.exists():
+            _rmtree(self.tmp)
+
+
+def _rmtree(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    path.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def _write_table(path: Path, columns: tuple[str, ...], rows: list[str]) -> None:
+    with open(path, "w", newline="\n") as f:
+        f.write(",".join(columns) + "\n")
+        f.writelines(r + "\n" for r in rows)
+
+
+def _write_numeric(path: Path, columns: tuple[str, ...], t_ns: np.ndarray, values: np.ndarray,
+                   fmt: str) -> None:
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    values = np.asarray(values, dtype=float).reshape(len(t_ns), len(columns) - 1)
+    row_fmt = ",".join(["%d"] + [fmt] * values.shape[1])
+    rows = [row_fmt % (t, *v) for t, v in zip(t_ns.tolist(), values.tolist(), strict=True)]
+    _write_table(path, columns, rows)
+
+
+# --------------------------------------------------------------------------- reading
+def _read_numeric(path: Path, columns: tuple[str, ...], *, optional: tuple[str, ...] = (),
+                  allow_empty: bool = False) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """``(t_ns int64 (N,), values float (N, C), column names)`` with validation."""
+    if not path.is_file():
+        raise LogError(f"{path}: missing file")
+    try:
+        with open(path) as f:
+            header = f.readline().strip().split(",")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogError(f"{path}: unreadable ({exc})") from exc
+    if tuple(header[: len(columns)]) != columns or (
+        len(header) > len(columns) and tuple(header[len(columns):]) != optional
+    ):
+        raise LogError(f"{path}: header {','.join(header)!r} != {','.join(columns)!r}")
+    try:
+        raw = np.loadtxt(path, delimiter=",", skiprows=1, dtype=str, ndmin=2)
+    except ValueError as exc:
+        raise LogError(f"{path}: malformed row ({exc})") from exc
+    if raw.size == 0:
+        if allow_empty:
+            return np.zeros(0, np.int64), np.zeros((0, len(header) - 1)), header
+        raise LogError(f"{path}: no data rows")
+    if raw.shape[1] != len(header):
+        raise LogError(f"{path}: rows have {raw.shape[1]} fields, header has {len(header)}")
+    try:
+        t_ns = raw[:, 0].astype(np.int64)
+        values = raw[:, 1:].astype(float)
+    except ValueError as exc:
+        raise LogError(f"{path}: non-numeric value ({exc})") from exc
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row = int(np.argwhere(bad)[0, 0])
+        raise LogError(f"{path}: NaN or infinite value in data row {row + 1}")
+    _check_monotonic(path, t_ns)
+    return t_ns, values, header
+
+
+def _check_monotonic(path: Path, t_ns: np.ndarray) -> None:
+    d = np.diff(t_ns)
+    if (d <= 0).any():
+        i = int(np.argmax(d <= 0))
+        kind = "duplicate" if d[i] == 0 else "non-monotonic"
+        raise LogError(f"{path}: {kind} timestamp {t_ns[i + 1]} at data row {i + 2}")
+
+
+def _png_header(path: Path) -> tuple[int, int, int, int]:
+    """``(width, height, bit_depth, colour_type)`` from a PNG's IHDR chunk."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+    except OSError as exc:
+        raise LogError(f"{path}: unreadable frame ({exc})") from exc
+    if len(head) < 26 or head[:8] != _PNG_MAGIC or head[12:16] != b"IHDR":
+        raise LogError(f"{path}: not a PNG file")
+    w, h = struct.unpack(">II", head[16:24])
+    return w, h, head[24], head[25]
+
+
+@dataclass(frozen=True)
+class SensorSeries:
+    """A timestamped sensor table: ``t_ns (N,)`` and ``values (N, C)``."""
+
+    t_ns: np.ndarray
+    values: np.ndarray
+
+
+class FlightLog:
+    """A validated log folder. Frames are decoded lazily, one at a time.
+
+    Attributes:
+        path: the folder.
+        meta: ``meta.json`` contents.
+        calib: ``calib.json`` as :class:`~bench.calib.LogCalib`.
+        frame_t_ns: ``(F,)`` camera timestamps.
+        imu: gyro ``values[:, 0:3]`` rad/s and accel ``values[:, 3:6]`` m/s^2, body frame.
+        range: ``values[:, 0]`` range in metres.
+        groundtruth: ground truth in the world frame (mocap alignment applied).
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise LogError(f"{self.path}: no such log folder")
+        self.meta = self._read_json("meta.json")
+        if self.meta.get("format") != FORMAT_NAME:
+            raise LogError(f"{self.path / 'meta.json'}: not an {FORMAT_NAME} log")
+        if int(self.meta.get("format_version", -1)) > FORMAT_VERSION:
+            raise LogError(f"{self.path / 'meta.json'}: format_version "
+                           f"{self.meta.get('format_version')} is newer than {FORMAT_VERSION}")
+        self.calib = LogCalib.from_dict(self._read_json("calib.json"))
+        self._read_frames()
+        t, v, _ = _read_numeric(self.path / "imu.csv", IMU_COLUMNS)
+        self.imu = SensorSeries(t, v)
+        t, v, _ = _read_numeric(self.path / "range.csv", RANGE_COLUMNS, allow_empty=True)
+        self.range = SensorSeries(t, v)
+        self.groundtruth = self._read_groundtruth()
+
+    @property
+    def name(self) -> str:
+        return str(self.meta.get("name", self.path.name))
+
+    def __len__(self) -> int:
+        return int(self.frame_t_ns.shape[0])
+
+    def _read_json(self, name: str) -> dict[str, Any]:
+        p = self.path / name
+        if not p.is_file():
+            raise LogError(f"{p}: missing file")
+        try:
+            return json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise LogError(f"{p}: invalid JSON ({exc})") from exc
+
+    def _read_frames(self) -> None:
+        p = self.path / "frames.csv"
+        if not p.is_file():
+            raise LogError(f"{p}: missing file")
+        lines = p.read_text().splitlines()
+        if not lines or lines[0].strip() != ",".join(FRAME_COLUMNS):
+            raise LogError(f"{p}: header must be {','.join(FRAME_COLUMNS)!r}")
+        t, files = [], []
+        for i, line in enumerate(lines[1:], start=2):
+            parts = line.strip().split(",")
+            if len(parts) != 2 or not parts[0].lstrip("-").isdigit():
+                raise LogError(f"{p}: malformed line {i}: {line!r}")
+            t.append(int(parts[0]))
+            files.append(parts[1])
+        if not t:
+            raise LogError(f"{p}: the log has no frames")
+        self.frame_t_ns = np.asarray(t, dtype=np.int64)
+        _check_monotonic(p, self.frame_t_ns)
+        cam = self.calib.camera
+        self.frame_files = [self.path / "frames" / f for f in files]
+        for f in self.frame_files:
+            if not f.is_file():
+                raise LogError(f"{f}: missing frame")
+            w, h, depth, colour = _png_header(f)
+            if (w, h) != (cam.width, cam.height):
+                raise LogError(f"{f}: frame is {w}x{h}, calib.json says "
+                               f"{cam.width}x{cam.height}")
+            if depth != 8 or colour != 0:
+                raise LogError(f"{f}: frame must be 8-bit grayscale PNG "
+                               f"(bit depth {depth}, colour type {colour})")
+
+    def _read_groundtruth(self) -> Trajectory:
+        p = self.path / "groundtruth.csv"
+        t, v, header = _read_numeric(p, GT_COLUMNS, optional=GT_VEL_COLUMNS)
+        if t[0] > self.frame_t_ns[0] or t[-1] < self.frame_t_ns[-1]:
+            raise LogError(
+                f"{p}: ground truth spans [{t[0]}, {t[-1]}] ns but frames span "
+                f"[{self.frame_t_ns[0]}, {self.frame_t_ns[-1]}] ns"
+            )
+        q = v[:, 3:7]
+        norm = np.linalg.norm(q, axis=1)
+        if np.any(np.abs(norm - 1.0) > 1e-3):
+            raise LogError(f"{p}: quaternion not unit norm in row {int(np.argmax(norm)) + 1}")
+        mc = self.calib.mocap
+        R_wm = np.asarray(mc.R_world_mocap)
+        p_world = v[:, :3] @ R_wm.T + np.asarray(mc.t_world_mocap_m)
+        R_world_body = R_wm[None] @ quat_wxyz_to_matrix(q / norm[:, None])
+        if len(header) == len(GT_COLUMNS) + 3:
+            v_world = v[:, 7:10] @ R_wm.T
+        else:
+            v_world = derive_velocity(t, p_world)
+        return Trajectory(t, p_world, matrix_to_quat_wxyz(R_world_body), v_world)
+
+    # ------------------------------------------------------------------ streaming
+    def read_image(self, index: int) -> np.ndarray:
+        """Decode frame ``index`` as ``(H, W)`` uint8, with a clear error if corrupt."""
+        f = self.frame_files[index]
+        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        cam = self.calib.camera
+        if img is None:
+            raise LogError(f"{f}: corrupt or unreadable frame")
+        if img.dtype != np.uint8 or img.shape != (cam.height, cam.width):
+            raise LogError(f"{f}: decoded as {img.dtype} {img.shape}, expected uint8 "
+                           f"{(cam.height, cam.width)}")
+        return img
+
+    def iter_frames(self, *, start: int = 0, stop: int | None = None) -> Iterator[Frame]:
+        """Stream frames with their IMU batch (since the previous frame) and latest range."""
+        stop = len(self) if stop is None else min(stop, len(self))
+        it = self.imu.t_ns
+        rt = self.range.t_ns
+        for i in range(start, stop):
+            t = int(self.frame_t_ns[i])
+            t_prev = int(self.frame_t_ns[i - 1]) if i > 0 else None
+            lo = int(np.searchsorted(it, t_prev, side="right")) if t_prev is not None else 0
+            hi = int(np.searchsorted(it, t, side="right"))
+            if t_prev is None:
+                lo = hi  # first frame: no interval, no samples
+            imu = ImuBatch(it[lo:hi], self.imu.values[lo:hi, 0:3], self.imu.values[lo:hi, 3:6])
+            j = int(np.searchsorted(rt, t, side="right")) - 1
+            yield Frame(
+                index=i,
+                t_ns=t,
+                image=self.read_image(i),
+                imu=imu,
+                range_m=float(self.range.values[j, 0]) if j >= 0 else None,
+                range_t_ns=int(rt[j]) if j >= 0 else None,
+                dt_s=(t - t_prev) * 1e-9 if t_prev is not None else None,
+            )
+
+
+def derive_velocity(t_ns: np.ndarray, p_m: np.ndarray, *, window_s: float = 0.1) -> np.ndarray:
+    """Velocity from noisy positions: zero-phase Savitzky-Golay derivative (cubic).
+
+    Positions must be roughly uniformly sampled (mocap is). ``window_s`` sets the
+    smoothing length; shorter logs fall back to a plain central difference.
+    """
+    n = len(t_ns)
+    dt = float(np.median(np.diff(t_ns))) * 1e-9
+    win = int(round(window_s / dt)) | 1
+    if n < 5 or win < 5:
+        return np.gradient(p_m, t_ns * 1e-9, axis=0)
+    win = min(win, n - 1 if n % 2 == 0 else n)
+    return savgol_filter(p_m, win, 3, deriv=1, delta=dt, axis=0, mode="interp")
+
+
+def open_log(path: str | os.PathLike) -> FlightLog:
+    """Open and validate a log folder (see :class:`FlightLog`)."""
+    return FlightLog(path)
