@@ -161,6 +161,9 @@ class VelocityEstimator:
     description: ClassVar[str] = ""
     #: Every parameter with its default value. Overrides must match the default's type.
     default_conf: ClassVar[Mapping[str, Any]] = {}
+    #: ``"module:function"`` run by ``bench train NAME [ARGS]``; called with the list of
+    #: remaining arguments, returns an exit code. None: the method has nothing to train.
+    trainer: ClassVar[str | None] = None
 
     def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
         self.conf = merge_conf(self.default_conf, conf, owner=self.name or type(self).__name__)

@@ -16,6 +16,7 @@ from bench.errors import BenchError
 
 COMMANDS = (
     "bench.cli.list_cmd",
+    "bench.cli.train_cmd",
 )
 
 
