@@ -17,6 +17,8 @@ from bench.errors import BenchError
 COMMANDS = (
     "bench.cli.list_cmd",
     "bench.cli.train_cmd",
+    "bench.cli.run_cmd",
+    "bench.cli.new_method_cmd",
 )
 
 

@@ -1,0 +1,97 @@
+"""``bench run``: methods x logs -> timed front-end -> EKF -> metrics -> results store."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+EXIT_SOME_FAILED = 3
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "run", help="run methods over logs and store results",
+        description="Run every selected method on every log of the selected suites, time "
+        "each frame, fuse with the EKF, evaluate against ground truth, and write the "
+        f"results store. Exit code {EXIT_SOME_FAILED} if some (log, method) results failed.",
+    )
+    p.add_argument("--methods", action="append", default=None, metavar="SPEC",
+                   help="method names, 'all', or package.module:Class (comma-separated or "
+                   "repeated; default: all)")
+    p.add_argument("--suite", action="append", default=None, metavar="NAME|PATH",
+                   help="suite name (default, thesis, train) or a log folder / folder of logs "
+                   "(repeatable; default: default)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="run directory (default: reports/<suite>)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a parameter, e.g. orb_lk.n_features=800 or fusion.x=...")
+    p.add_argument("--config", type=Path, default=None,
+                   help="YAML/JSON file of {section: {key: value}} overrides")
+    p.add_argument("--trials", type=int, default=1, help="repeat each timing pass N times")
+    p.add_argument("--force", action="store_true", help="recompute results already stored")
+    p.add_argument("--threads", type=int, default=None,
+                   help="thread count for OpenCV, torch and BLAS (default: min(2, cpus))")
+    p.add_argument("--warmup", type=int, default=10, help="untimed warm-up frames per method")
+    p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames")
+    p.add_argument("--align", default="none",
+                   choices=("none", "origin", "posyaw", "se3", "sim3"),
+                   help="trajectory alignment before the metrics (default: none, the "
+                   "thesis's known initial pose)")
+    p.add_argument("--realtime", action="store_true",
+                   help="replay at the camera rate through a capture thread (thesis 2.11)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="with --realtime: replay rate in Hz (default: the log's camera rate)")
+    p.add_argument("--no-report", action="store_true", help="do not print the summary table")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from bench.errors import ParameterError
+
+    if args.trials < 1:
+        raise ParameterError("--trials must be >= 1")
+    threads = args.threads or min(2, os.cpu_count() or 1)
+    from bench.machine import machine_info, pin_threads
+
+    pinned = pin_threads(threads)  # before any method imports torch / onnxruntime
+
+    from bench import config
+    from bench.registry import resolve
+    from bench.runner import RunOptions, check_methods
+    from bench.runner import run as run_suite
+    from bench.suites import suite_logs
+
+    overrides = config.merge(config.load_file(args.config) if args.config else {},
+                             config.parse_set(args.set))
+    methods = resolve(args.methods or ["all"])
+    check_methods(methods)
+    suites = args.suite or ["default"]
+    logs: list[Path] = []
+    for spec in suites:
+        logs.extend(suite_logs(spec, generate=True, progress=not args.no_progress))
+    out = args.out or Path("reports") / _slug(suites)
+    opts = RunOptions(out_dir=out, trials=args.trials, force=args.force,
+                      warmup_frames=args.warmup, max_frames=args.max_frames, align=args.align,
+                      progress=not args.no_progress, machine=machine_info(pinned))
+    if args.realtime:
+        from bench.realtime import run_realtime
+
+        summary = run_realtime(logs, methods, overrides, opts, rate_hz=args.rate)
+    else:
+        summary = run_suite(logs, methods, overrides, opts)
+    print(f"{summary.computed} computed, {summary.reused} reused, {len(summary.failed)} failed "
+          f"-> {out}", file=sys.stderr)
+    for line in summary.failed:
+        print(f"  FAILED {line}", file=sys.stderr)
+    if not args.no_report:
+        from bench.report import print_summary
+
+        print_summary(out, realtime=args.realtime)
+    return EXIT_SOME_FAILED if summary.failed else 0
+
+
+def _slug(suites: list[str]) -> str:
+    parts = [Path(s).name if os.sep in s or Path(s).exists() else s for s in suites]
+    return "+".join(p or "run" for p in parts)

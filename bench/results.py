@@ -1,0 +1,195 @@
+"""Results store of one run directory: one JSON per (log, method, trial), written atomically.
+
+Layout of ``RUN_DIR``::
+
+    results/<key>.json     one result (status ok/failed, metrics, timing, parameters, ...)
+    series/<key>.npz       per-frame series for figures (time, velocity, features, timing)
+    results.csv            the tidy table, one row per result (rebuilt from results/)
+    results.parquet        the same, if pyarrow is installed
+
+``key`` hashes everything that determines a result (log content, method, effective
+parameters, weights identity, code version, back-end parameters, trial), so a re-run
+reuses what is still valid and an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.errors import BenchError
+
+
+def stable_hash(obj: Any, n: int = 16) -> str:
+    """Hex digest of a JSON-serialisable object (sorted keys, numpy made plain)."""
+    blob = json.dumps(obj, sort_keys=True, default=_plain, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:n]
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    if isinstance(x, Mapping):
+        return dict(x)
+    if isinstance(x, tuple | set):
+        return list(x)
+    return str(x)
+
+
+def files_hash(paths: Iterable[Path]) -> str:
+    """Content hash of files (sorted by path)."""
+    h = hashlib.sha256()
+    for p in sorted(paths):
+        h.update(str(p.name).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def log_fingerprint(log_path: Path) -> str:
+    """Hash of a log's tables and metadata (frames are covered by frames.csv + provenance).
+
+    Frame pixels are not hashed (too slow for long logs); their file sizes are.
+    """
+    base = [log_path / n for n in ("meta.json", "calib.json", "frames.csv", "imu.csv",
+                                   "range.csv", "groundtruth.csv")]
+    sizes = sum(f.stat().st_size for f in (log_path / "frames").glob("*.png"))
+    return stable_hash([files_hash([p for p in base if p.exists()]), sizes])
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True, default=_plain)
+                              + "\n").encode())
+
+
+def atomic_write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    import io
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+class ResultStore:
+    """Read and write the results of one run directory."""
+
+    def __init__(self, run_dir: str | os.PathLike) -> None:
+        self.run_dir = Path(run_dir)
+
+    def result_path(self, key: str) -> Path:
+        return self.run_dir / "results" / f"{key}.json"
+
+    def series_path(self, key: str) -> Path:
+        return self.run_dir / "series" / f"{key}.npz"
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        p = self.result_path(key)
+        if not p.is_file():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except ValueError:
+            return None  # a torn file cannot exist (atomic writes) but never trust it
+
+    def put(self, key: str, result: Mapping[str, Any],
+            series: Mapping[str, np.ndarray] | None = None) -> None:
+        """Write the series first, then the result, so a result never lacks its series."""
+        if series is not None:
+            atomic_write_npz(self.series_path(key), series)
+        atomic_write_json(self.result_path(key), {**result, "key": key})
+
+    def all(self) -> list[dict[str, Any]]:
+        d = self.run_dir / "results"
+        if not d.is_dir():
+            return []
+        out = []
+        for p in sorted(d.glob("*.json")):
+            try:
+                out.append(json.loads(p.read_text()))
+            except ValueError:
+                continue
+        return out
+
+    def load_series(self, key: str) -> dict[str, np.ndarray]:
+        p = self.series_path(key)
+        if not p.is_file():
+            raise BenchError(f"{p}: no per-frame series for result {key}")
+        with np.load(p, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+
+    def write_table(self) -> Path:
+        """Rebuild ``results.csv`` (and ``.parquet``) from every stored result."""
+        import pandas as pd
+
+        rows = [flatten_result(r) for r in self.all()]
+        df = pd.DataFrame(rows)
+        if not df.empty:
+            df = df.sort_values(["log", "method", "trial"], kind="stable")
+        out = self.run_dir / "results.csv"
+        atomic_write_bytes(out, df.to_csv(index=False).encode())
+        try:
+            import pyarrow  # noqa: F401
+
+            buf = df.to_parquet(index=False)
+            atomic_write_bytes(self.run_dir / "results.parquet", buf)
+        except ImportError:
+            pass
+        return out
+
+    def table(self):
+        """The tidy table as a pandas DataFrame (from the stored JSON results)."""
+        import pandas as pd
+
+        return pd.DataFrame([flatten_result(r) for r in self.all()])
+
+
+def flatten_result(r: Mapping[str, Any]) -> dict[str, Any]:
+    """One tidy row: tags, metrics, timing and features as columns; dicts as JSON text."""
+    row: dict[str, Any] = {
+        "log": r.get("log", {}).get("name"),
+        "method": r.get("method", {}).get("name"),
+        "trial": r.get("trial", 0),
+        "status": r.get("status"),
+        "error": r.get("error"),
+    }
+    for k, v in r.get("log", {}).get("tags", {}).items():
+        row[k] = v
+    for section in ("metrics", "timing", "features", "realtime"):
+        for k, v in (r.get(section) or {}).items():
+            row[k] = v
+    row["params"] = json.dumps(r.get("method", {}).get("params", {}), sort_keys=True,
+                               default=_plain)
+    row["identity"] = json.dumps(r.get("method", {}).get("identity", {}), sort_keys=True,
+                                 default=_plain)
+    row["fusion"] = json.dumps(r.get("fusion", {}), sort_keys=True, default=_plain)
+    m = r.get("machine", {})
+    for k in ("git_commit", "cpu", "threads", "date"):
+        row[k] = m.get(k)
+    row["versions"] = json.dumps(m.get("versions", {}), sort_keys=True)
+    row["key"] = r.get("key")
+    return row

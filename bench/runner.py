@@ -1,0 +1,331 @@
+"""The suite run: every log x method x trial -> timed front-end -> fusion -> metrics -> store.
+
+One pass per (log, trial) decodes each frame once and feeds it to every method that
+still needs that trial, timing each ``process`` call alone (decode is outside the timed
+region). Methods are interleaved frame by frame, so machine noise spreads evenly over
+them. Each result is written atomically as soon as it exists.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import logging
+import time
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.config import Overrides
+from bench.errors import BenchError, LogError
+from bench.estimator import Measurement, VelocityEstimator
+from bench.logio import FlightLog, open_log
+from bench.registry import MethodInfo
+from bench.results import ResultStore, log_fingerprint, stable_hash
+
+log_ = logging.getLogger(__name__)
+
+#: Core modules whose source determines every result (part of the cache key).
+_CORE_MODULES = ("bench.estimator", "bench.logio", "bench.geometry", "bench.backend",
+                 "bench.fusion", "bench.metrics", "bench.runner")
+TAG_KEYS = ("trajectory", "speed_mps", "lighting", "scene", "split")
+
+
+@dataclass
+class RunOptions:
+    """How a run is carried out (not what it computes, except ``align`` and ``trials``)."""
+
+    out_dir: Path
+    trials: int = 1
+    force: bool = False
+    warmup_frames: int = 10
+    max_frames: int | None = None
+    align: str = "none"
+    progress: bool = True
+    machine: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RunSummary:
+    computed: int = 0
+    reused: int = 0
+    failed: list[str] = field(default_factory=list)
+    run_dir: Path | None = None
+
+
+def _source_hash(module_name: str) -> str:
+    """Hash of a module's source (a package: every .py file under it)."""
+    spec = importlib.util.find_spec(module_name)
+    if spec is None or spec.origin is None:
+        return "missing"
+    origin = Path(spec.origin)
+    files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def code_version(info: MethodInfo) -> dict[str, str]:
+    """Source hashes of the core and of the method's package."""
+    method_mod = info.target.partition(":")[0]
+    top = method_mod.rsplit(".", 1)[0] if method_mod.count(".") >= 2 else method_mod
+    return {"core": stable_hash([_source_hash(m) for m in _CORE_MODULES]),
+            "method": _source_hash(top)}
+
+
+def method_conf(info: MethodInfo, overrides: Overrides) -> dict[str, Any]:
+    """Effective parameters of a method (validated by instantiating it once)."""
+    cls = info.load()
+    return dict(cls(overrides.get(info.name)).conf)
+
+
+def fusion_conf(overrides: Overrides) -> dict[str, Any]:
+    from bench.backend import DEFAULT_BACKEND_CONF
+    from bench.estimator import merge_conf
+
+    return dict(merge_conf(DEFAULT_BACKEND_CONF, overrides.get("fusion"), owner="fusion"))
+
+
+@dataclass
+class _Job:
+    """One (method, trial) within a log pass."""
+
+    info: MethodInfo
+    trial: int
+    key: str
+    params: dict[str, Any]
+    est: VelocityEstimator | None = None
+    measurements: list[Measurement] = field(default_factory=list)
+    times_ns: list[int] = field(default_factory=list)
+    error: str | None = None
+
+
+def _timing_summary(times_ns: np.ndarray) -> dict[str, float]:
+    """Statistics over per-frame process times (first frame excluded: it has no pair)."""
+    ms = times_ns[1:] * 1e-6 if len(times_ns) > 1 else times_ns * 1e-6
+    if len(ms) == 0:
+        return {}
+    q25, q50, q75, q95 = np.percentile(ms, [25, 50, 75, 95])
+    mean = float(ms.mean())
+    return {"time_mean_ms": mean, "time_median_ms": float(q50), "time_p95_ms": float(q95),
+            "time_iqr_ms": float(q75 - q25), "time_std_ms": float(ms.std()),
+            "hz": 1000.0 / mean if mean > 0 else float("inf"), "n_timed": int(len(ms))}
+
+
+def _series(job: _Job, backend: Any, log: FlightLog) -> dict[str, np.ndarray]:
+    """Per-frame arrays for figures (velocities, features, timing, diagnostics)."""
+    ms = job.measurements
+    nan2 = np.full(2, np.nan)
+    out: dict[str, np.ndarray] = {
+        "t_ns": np.array([m.t_ns for m in ms], np.int64),
+        "valid": np.array([m.valid for m in ms], bool),
+        "disp_px": np.array([m.disp_px if m.disp_px is not None else nan2 for m in ms], float),
+        "time_ns": np.array(job.times_ns, np.int64),
+        "n_detected": np.array([m.n_detected for m in ms], np.int32),
+        "n_selected": np.array([m.n_selected for m in ms], np.int32),
+        "n_tracked": np.array([m.n_tracked for m in ms], np.int32),
+    }
+    diag_keys = sorted({k for m in ms for k in m.diagnostics})
+    for k in diag_keys:
+        out[f"diag_{k}"] = np.array([float(m.diagnostics.get(k, np.nan)) for m in ms])
+    pts = [(i, m.points_px, m.scores) for i, m in enumerate(ms) if m.points_px is not None]
+    if pts:
+        out["feat_frame"] = np.concatenate([np.full(len(p), i, np.int32) for i, p, _ in pts])
+        out["feat_px"] = np.concatenate([p for _, p, _ in pts]).astype(np.float32)
+        out["feat_score"] = np.concatenate(
+            [s if s is not None else np.full(len(p), np.nan) for _, p, s in pts]
+        ).astype(np.float32)
+    mid = len(ms) // 2
+    cand = next((m.extras.get("candidates_px") for m in ms[mid:] if "candidates_px" in m.extras),
+                None)
+    if cand is not None:
+        out["cand_px"] = np.asarray(cand, np.float32)
+    if backend is not None:
+        est = backend.estimate
+        out.update({"v_camera_meas_mps": backend.v_camera_mps,
+                    "v_world_meas_mps": backend.v_world_meas_mps,
+                    "est_p_world_m": est.p_world_m, "est_q_world_body": est.q_world_body,
+                    "est_v_world_mps": est.v_world_mps,
+                    "P_diag": np.diagonal(backend.P, axis1=1, axis2=2).copy()})
+        gt = log.groundtruth
+        t = out["t_ns"].astype(float)
+        out["gt_p_world_m"] = np.column_stack(
+            [np.interp(t, gt.t_ns.astype(float), gt.p_world_m[:, i]) for i in range(3)])
+        out["gt_v_world_mps"] = np.column_stack(
+            [np.interp(t, gt.t_ns.astype(float), gt.v_world_mps[:, i]) for i in range(3)])
+    return out
+
+
+def _features_summary(ms: Sequence[Measurement]) -> dict[str, float]:
+    if not ms:
+        return {}
+    return {"n_detected_mean": float(np.mean([m.n_detected for m in ms])),
+            "n_selected_mean": float(np.mean([m.n_selected for m in ms])),
+            "n_tracked_mean": float(np.mean([m.n_tracked for m in ms])),
+            "valid_frac": float(np.mean([m.valid for m in ms]))}
+
+
+def _log_record(path: Path, log: FlightLog | None, n_frames: int | None) -> dict[str, Any]:
+    meta = log.meta if log is not None else {}
+    return {"name": meta.get("name", path.name), "path": str(path),
+            "tags": {k: meta.get(k) for k in TAG_KEYS if k in meta},
+            "n_frames": n_frames}
+
+
+def run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrides,
+        opts: RunOptions, *, on_result: Callable[[dict[str, Any]], None] | None = None,
+        ) -> RunSummary:
+    """Run every method on every log; see the module docstring. Never raises for a bad
+    log or a failing method: those become failed results."""
+    store = ResultStore(opts.out_dir)
+    summary = RunSummary(run_dir=opts.out_dir)
+    fconf = fusion_conf(overrides)
+    # Validate every available method's parameters before any work (a user mistake).
+    params = {m.name: method_conf(m, overrides) for m in methods if m.available}
+
+    def emit(key: str, result: dict[str, Any], series: dict | None = None) -> None:
+        store.put(key, result, series)
+        if result["status"] != "ok":
+            summary.failed.append(f"{result['log']['name']} / {result['method']['name']}: "
+                                  f"{result.get('error')}")
+        if on_result is not None:
+            on_result({**result, "key": key})
+
+    def base(info: MethodInfo, trial: int, logrec: dict[str, Any]) -> dict[str, Any]:
+        return {"log": logrec, "trial": trial, "fusion": fconf, "align": opts.align,
+                "method": {"name": info.name, "origin": info.origin, "target": info.target,
+                           "params": params.get(info.name, {})},
+                "machine": opts.machine}
+
+    for log_path in logs:
+        log_path = Path(log_path)
+        try:
+            log = open_log(log_path)
+            fp = log_fingerprint(log_path)
+        except (LogError, OSError) as exc:
+            for info in methods:
+                for trial in range(opts.trials):
+                    key = stable_hash(["log-error", str(log_path), info.name, trial])
+                    emit(key, {**base(info, trial, _log_record(log_path, None, None)),
+                               "status": "failed", "error": f"log: {exc}"})
+            continue
+        n_frames = len(log) if opts.max_frames is None else min(len(log), opts.max_frames)
+        logrec = _log_record(log_path, log, n_frames)
+        for trial in range(opts.trials):
+            jobs: list[_Job] = []
+            for info in methods:
+                if not info.available:
+                    key = stable_hash(["unavailable", fp, info.name, trial])
+                    emit(key, {**base(info, trial, logrec), "status": "failed",
+                               "error": f"unavailable: {info.error}"})
+                    continue
+                key = stable_hash([fp, n_frames, info.name, info.target, params[info.name],
+                                   code_version(info), fconf, opts.align, trial])
+                prev = store.get(key)
+                if prev is not None and prev.get("status") == "ok" and not opts.force:
+                    summary.reused += 1
+                    continue
+                jobs.append(_Job(info, trial, key, params[info.name]))
+            if jobs:
+                _log_pass(log, n_frames, jobs, opts, trial)
+            for job in jobs:
+                res = base(job.info, trial, logrec)
+                identity = job.est.identity() if job.est is not None else {}
+                res["method"]["identity"] = identity
+                if job.error is not None:
+                    emit(job.key, {**res, "status": "failed", "error": job.error})
+                    continue
+                try:
+                    result, series = _evaluate(job, log, fconf, opts)
+                except Exception as exc:  # a back-end failure on one method is recorded
+                    log_.debug("back-end failed", exc_info=True)
+                    emit(job.key, {**res, "status": "failed",
+                                   "error": f"back-end: {type(exc).__name__}: {exc}"})
+                    continue
+                emit(job.key, {**res, **result, "status": "ok"}, series)
+                summary.computed += 1
+            for job in jobs:
+                if job.est is not None:
+                    job.est.close()
+    store.write_table()
+    return summary
+
+
+def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
+              trial: int) -> None:
+    """Decode each frame once; time every job's ``process`` on it, interleaved."""
+    cam = log.calib.camera
+    for job in jobs:
+        try:
+            job.est = job.info.load()(job.params)
+            job.est.reset(cam)
+            # Warm-up on the first frames (caches, lazy init, JIT), then start afresh.
+            for fr in log.iter_frames(stop=min(opts.warmup_frames, n_frames)):
+                job.est.process(fr)
+            job.est.reset(cam)
+        except Exception as exc:
+            job.error = _describe(exc, "setup")
+    active = [j for j in jobs if j.error is None]
+    frames = log.iter_frames(stop=n_frames)
+    if opts.progress:
+        from tqdm import tqdm
+
+        names = ",".join(j.info.name for j in active)
+        frames = tqdm(frames, total=n_frames, leave=False, unit="fr",
+                      desc=f"{log.name} [{names}] trial {trial}")
+    clock = time.perf_counter_ns
+    for frame in frames:
+        for job in active:
+            if job.error is not None:
+                continue
+            try:
+                t0 = clock()
+                m = job.est.process(frame)
+                t1 = clock()
+            except Exception as exc:
+                job.error = _describe(exc, f"frame {frame.index}")
+                continue
+            if not isinstance(m, Measurement):
+                job.error = f"frame {frame.index}: process() returned {type(m).__name__}"
+                continue
+            job.measurements.append(m)
+            job.times_ns.append(t1 - t0)
+
+
+def _describe(exc: BaseException, where: str) -> str:
+    tb = traceback.extract_tb(exc.__traceback__)
+    loc = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+    return f"{where}: {type(exc).__name__}: {exc}{loc}"
+
+
+def _evaluate(job: _Job, log: FlightLog, fconf: Mapping[str, Any],
+              opts: RunOptions) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    from bench.backend import run_backend
+    from bench.metrics import evaluate
+
+    backend = run_backend(log, job.measurements, fconf)
+    metrics = evaluate(backend, log.groundtruth, align=opts.align)
+    times = np.asarray(job.times_ns, np.int64)
+    timing = _timing_summary(times)
+    n = max(len(job.measurements), 1)
+    timing["ekf_ms_per_frame"] = backend.ekf_time_s * 1e3 / n
+    result = {"metrics": {k: _num(v) for k, v in metrics.items()}, "timing": timing,
+              "features": _features_summary(job.measurements), "fusion": dict(backend.conf)}
+    return result, _series(job, backend, log)
+
+
+def _num(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def check_methods(methods: Sequence[MethodInfo]) -> None:
+    """Refuse an empty method list (a user mistake)."""
+    if not methods:
+        raise BenchError("no methods selected")
