@@ -155,21 +155,28 @@ def _read_numeric(path: Path, columns: tuple[str, ...], *, optional: tuple[str, 
         len(header) > len(columns) and tuple(header[len(columns):]) != optional
     ):
         raise LogError(f"{path}: header {','.join(header)!r} != {','.join(columns)!r}")
+    import pandas as pd
+
     try:
-        raw = np.loadtxt(path, delimiter=",", skiprows=1, dtype=str, ndmin=2)
-    except ValueError as exc:
-        raise LogError(f"{path}: malformed row ({exc})") from exc
-    if raw.size == 0:
+        df = pd.read_csv(path, dtype=float, skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        df = pd.DataFrame(columns=header)
+    except (ValueError, pd.errors.ParserError) as exc:
+        raise LogError(f"{path}: malformed row or non-numeric value "
+                       f"({str(exc).splitlines()[0]})") from exc
+    if len(df) == 0:
         if allow_empty:
             return np.zeros(0, np.int64), np.zeros((0, len(header) - 1)), header
         raise LogError(f"{path}: no data rows")
-    if raw.shape[1] != len(header):
-        raise LogError(f"{path}: rows have {raw.shape[1]} fields, header has {len(header)}")
-    try:
-        t_ns = raw[:, 0].astype(np.int64)
-        values = raw[:, 1:].astype(float)
-    except ValueError as exc:
-        raise LogError(f"{path}: non-numeric value ({exc})") from exc
+    if df.shape[1] != len(header):
+        raise LogError(f"{path}: rows have {df.shape[1]} fields, header has {len(header)}")
+    # Timestamps re-read as integers: float64 cannot hold epoch nanoseconds exactly.
+    t_col = pd.read_csv(path, usecols=[0], dtype=str).iloc[:, 0].str.strip()
+    if t_col.isna().any() or not t_col.str.fullmatch(r"-?\d+").all():
+        row = int(np.argmax(~t_col.fillna("x").str.fullmatch(r"-?\d+")))
+        raise LogError(f"{path}: timestamp in data row {row + 1} is not an integer (ns)")
+    t_ns = t_col.astype(np.int64).to_numpy()
+    values = df.to_numpy()[:, 1:]
     bad = ~np.isfinite(values)
     if bad.any():
         row = int(np.argwhere(bad)[0, 0])
