@@ -71,7 +71,7 @@ def run(args) -> int:
     logs: list[Path] = []
     for spec in suites:
         logs.extend(suite_logs(spec, generate=True, progress=not args.no_progress))
-    out = args.out or Path("reports") / _slug(suites)
+    out = args.out or Path("reports") / (_slug(suites) + ("-realtime" if args.realtime else ""))
     opts = RunOptions(out_dir=out, trials=args.trials, force=args.force,
                       warmup_frames=args.warmup, max_frames=args.max_frames, align=args.align,
                       progress=not args.no_progress, machine=machine_info(pinned))
@@ -85,10 +85,16 @@ def run(args) -> int:
           f"-> {out}", file=sys.stderr)
     for line in summary.failed:
         print(f"  FAILED {line}", file=sys.stderr)
-    if not args.no_report:
+    if args.no_report:
+        pass
+    elif args.realtime:
+        from bench.realtime import realtime_table
+
+        print(realtime_table(out))
+    else:
         from bench.report import print_summary
 
-        print_summary(out, realtime=args.realtime)
+        print_summary(out)
     return EXIT_SOME_FAILED if summary.failed else 0
 
 
