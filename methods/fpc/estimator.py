@@ -1,0 +1,122 @@
+"""Fourier phase correlation between consecutive frames: the non-feature baseline.
+
+Each frame's windowed spectrum is computed once, when the frame arrives, and kept for
+the next call: a real-time implementation transforms every frame exactly once, so per
+frame the cost is one forward FFT, the cross-power normalisation, one inverse FFT and
+the peak search.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import cv2
+import numpy as np
+
+from bench.calib import CameraCalib
+from bench.errors import BenchError, ParameterError
+from bench.estimator import Frame, Measurement, VelocityEstimator
+from methods.fpc import phasecorr
+
+WINDOWS = ("hann", "none")
+SUBPIXEL = ("foroosh", "upsample", "integer")
+
+
+def check_image(image: np.ndarray, shape: tuple[int, int] | None, *, owner: str,
+                index: int) -> None:
+    """Raise :class:`BenchError` unless ``image`` is ``(H, W)`` uint8 (and of ``shape``)."""
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+        desc = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image)
+        raise BenchError(f"{owner}: frame {index} must be a (H, W) uint8 image, got {desc}")
+    if shape is not None and image.shape != shape:
+        raise BenchError(f"{owner}: frame {index} is {image.shape[1]}x{image.shape[0]}, "
+                         f"expected {shape[1]}x{shape[0]}")
+
+
+class PhaseCorrelationEstimator(VelocityEstimator):
+    """Global image translation from the normalised cross-power spectrum (Kuglin-Hines).
+
+    ``disp_px`` is the ``(du, dv)`` displacement of the image content from the previous
+    frame to this one (the same sign as a feature tracker's mean flow), in full-resolution
+    pixels. ``diagnostics`` carries the peak quality: ``psr`` (peak-to-sidelobe ratio) and
+    ``peak`` (correlation energy within 1 px of the peak, in [0, 1]); the measurement is
+    valid when ``psr >= min_psr``. ``sigma_px`` is ``sigma_k_px / psr`` per axis when
+    ``sigma_k_px > 0`` (an empirical calibration, see docs/baselines.md), else None.
+    No ``points_px``: the back-end derotates with the first-order model (eq. 17-18).
+    """
+
+    name = "fpc"
+    description = "Fourier phase correlation (Hann window, Foroosh sub-pixel peak)"
+    default_conf = {
+        "window": "hann",  # "hann" | "none"
+        "subpixel": "foroosh",  # "foroosh" | "upsample" | "integer"
+        "upsample_factor": 20,  # "upsample": grid refinement, 1/px
+        "downscale": 1,  # process at 1/downscale resolution (INTER_AREA), integer
+        "min_psr": 8.0,  # validity: peak-to-sidelobe ratio at least this
+        "sigma_k_px": 0.0,  # sigma_px = sigma_k_px / psr; 0 = report no sigma
+    }
+
+    def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
+        super().__init__(conf)
+        c = self.conf
+        checks = [
+            (c["window"] in WINDOWS, f"window must be one of {', '.join(WINDOWS)}"),
+            (c["subpixel"] in SUBPIXEL, f"subpixel must be one of {', '.join(SUBPIXEL)}"),
+            (c["upsample_factor"] >= 2, "upsample_factor must be >= 2"),
+            (c["downscale"] >= 1, "downscale must be >= 1"),
+            (c["min_psr"] >= 0, "min_psr must be >= 0"),
+            (c["sigma_k_px"] >= 0, "sigma_k_px must be >= 0"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ParameterError(f"{self.name}.{msg}")
+        self._F_prev: np.ndarray | None = None
+        self._shape: tuple[int, int] | None = None
+        self._window: np.ndarray | None = None
+
+    def reset(self, calib: CameraCalib) -> None:
+        super().reset(calib)
+        self._F_prev = None
+        self._shape = None
+        self._window = None
+
+    def _prepare(self, image: np.ndarray) -> np.ndarray:
+        """``image`` at the working resolution (float32 when downscaled)."""
+        s = self.conf["downscale"]
+        if s == 1:
+            return image
+        h, w = image.shape
+        if h // s < 16 or w // s < 16:
+            raise BenchError(f"{self.name}: downscale={s} leaves under 16 px of a "
+                             f"{w}x{h} image")
+        # crop to a multiple of s so the scale is exact, then box-average
+        img = image[: h - h % s, : w - w % s]
+        return cv2.resize(img, (img.shape[1] // s, img.shape[0] // s),
+                          interpolation=cv2.INTER_AREA)
+
+    def process(self, frame: Frame) -> Measurement:
+        """Phase-correlate ``frame`` with the previous one (its spectrum is cached)."""
+        if self.calib is None:
+            raise BenchError(f"{self.name}: call reset(calib) before process()")
+        check_image(frame.image, self._shape, owner=self.name, index=frame.index)
+        img = self._prepare(frame.image)
+        if self._window is None and self.conf["window"] == "hann":
+            self._window = phasecorr.hann_window(img.shape)
+        F_cur = phasecorr.spectrum(img, self._window)
+        F_prev, self._F_prev = self._F_prev, F_cur
+        if F_prev is None:
+            self._shape = frame.image.shape
+            return Measurement.invalid(frame.t_ns)
+        R = phasecorr.cross_power(F_prev, F_cur)
+        r = phasecorr.correlation_surface(R, img.shape)
+        pk = phasecorr.find_peak(r, R=R, method=self.conf["subpixel"],
+                                 upsample_factor=self.conf["upsample_factor"])
+        disp = pk.shift_px * self.conf["downscale"]
+        diag = {"psr": pk.psr, "peak": pk.peak}
+        if pk.psr < self.conf["min_psr"]:
+            return Measurement.invalid(frame.t_ns, diagnostics=diag)
+        k = self.conf["sigma_k_px"]
+        sigma = np.full(2, k / pk.psr) if k > 0 else None
+        return Measurement(t_ns=frame.t_ns, valid=True, disp_px=disp, sigma_px=sigma,
+                           diagnostics=diag)
