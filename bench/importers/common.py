@@ -1,0 +1,355 @@
+"""Shared importer machinery: clean the streams, align clocks, stream frames into a log.
+
+Every importer builds a :class:`Source` (calibration, camera stamps, a re-iterable image
+stream and the small sensor tables) and hands it to :func:`convert`, which
+
+1. cleans every stream (non-finite rows, unsorted or duplicate stamps) and counts camera
+   gaps (dropped frames),
+2. applies given clock offsets and optionally estimates them (:mod:`.timeoffset`),
+3. keeps the frames that ground truth covers (the log format requires it),
+4. streams the images through :class:`bench.logio.LogWriter` with a progress bar,
+   converting them to 8-bit gray, and re-opens the result with ``open_log``.
+
+What it had to fix is collected in an :class:`ImportReport`, printed by ``bench import``
+and stored in ``meta.json`` under ``import``. The camera clock is the log's clock: clock
+offsets move the IMU and mocap streams, never the frames.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from bench.calib import LogCalib
+from bench.errors import LogError
+
+log = logging.getLogger(__name__)
+
+#: Bayer pattern names (ROS encodings) -> OpenCV conversion to gray.
+BAYER_TO_GRAY = {
+    "rggb": cv2.COLOR_BayerRGGB2GRAY,
+    "bggr": cv2.COLOR_BayerBGGR2GRAY,
+    "gbrg": cv2.COLOR_BayerGBRG2GRAY,
+    "grbg": cv2.COLOR_BayerGRBG2GRAY,
+}
+
+
+@dataclass
+class ImportReport:
+    """What an import found and changed.
+
+    Attributes:
+        fixes: one line per repair (dropped rows, removed duplicates, trimmed frames).
+        notes: one line per caveat that was not repaired (e.g. position-only ground truth).
+        offsets_ns: clock offsets applied, ``{"imu": ns, "mocap": ns}``; an offset ``d``
+            means the stream's stamps were ``d`` late and were shifted by ``-d``.
+        offset_estimates: details of estimated offsets (correlation peak, search range).
+    """
+
+    fixes: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    offsets_ns: dict[str, int] = field(default_factory=dict)
+    offset_estimates: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def fix(self, msg: str) -> None:
+        log.info("fixed: %s", msg)
+        self.fixes.append(msg)
+
+    def note(self, msg: str) -> None:
+        log.info("note: %s", msg)
+        self.notes.append(msg)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"fixes": list(self.fixes), "notes": list(self.notes),
+                "offsets_ns": dict(self.offsets_ns),
+                "offset_estimates": {k: dict(v) for k, v in self.offset_estimates.items()}}
+
+    def lines(self) -> list[str]:
+        out = [f"fixed: {m}" for m in self.fixes] + [f"note: {m}" for m in self.notes]
+        out += [f"clock offset {k}: {v / 1e6:+.3f} ms applied" for k, v in self.offsets_ns.items()]
+        return out or ["nothing to fix"]
+
+
+@dataclass
+class Table:
+    """A timestamped sensor table: ``t_ns (N,)`` int64 and ``values (N, C)`` float."""
+
+    t_ns: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def empty(cls, n_cols: int) -> Table:
+        return cls(np.zeros(0, np.int64), np.zeros((0, n_cols)))
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+
+@dataclass
+class Source:
+    """Everything an importer read, before cleaning.
+
+    Attributes:
+        name: log name for ``meta.json``.
+        calib: calibration (camera intrinsics, ``R_body_camera``, mocap alignment).
+        frame_t_ns: ``(F,)`` camera stamps in stream order.
+        images: returns a fresh iterator over the ``F`` images in the same order; called
+            once per pass, never holding more than one image. Sources demosaic and scale
+            special encodings themselves (``to_gray8(..., bayer=, bits=)``); what they
+            yield must be gray uint8, or plain BGR / 16-bit that :func:`to_gray8` takes.
+        imu: ``(N, 6)`` gyro rad/s then accel m/s^2, body frame.
+        range_: ``(M, 1)`` range in metres (valid readings only).
+        groundtruth: ``(K, 7)`` p_m, q_wxyz or ``(K, 10)`` with v_mps, mocap frame.
+        meta: extra ``meta.json`` entries (platform, provenance, rates).
+        report: the report the importer already started (its own fixes and notes).
+    """
+
+    name: str
+    calib: LogCalib
+    frame_t_ns: np.ndarray
+    images: Callable[[], Iterator[np.ndarray]]
+    imu: Table
+    range_: Table
+    groundtruth: Table
+    meta: dict[str, Any] = field(default_factory=dict)
+    report: ImportReport = field(default_factory=ImportReport)
+
+
+@dataclass(frozen=True)
+class ConvertOptions:
+    """Clock handling and limits of :func:`convert`.
+
+    Attributes:
+        imu_offset_s, mocap_offset_s: known offsets to apply (stream late by this much).
+        estimate_offset: ``()``, or any of ``"imu"``, ``"mocap"``: estimate and apply.
+        max_offset_s: half-width of the offset search.
+        max_frames: keep at most this many frames (after cleaning), None for all.
+        progress: show a tqdm bar (only on a terminal).
+    """
+
+    imu_offset_s: float = 0.0
+    mocap_offset_s: float = 0.0
+    estimate_offset: tuple[str, ...] = ()
+    max_offset_s: float = 0.2
+    max_frames: int | None = None
+    progress: bool = True
+
+
+# --------------------------------------------------------------------------- images
+def to_gray8(image: np.ndarray, *, what: str, bits: int | None = None,
+             bayer: str | None = None, channels: str = "bgr") -> np.ndarray:
+    """Any camera image -> ``(H, W)`` uint8 gray.
+
+    Args:
+        image: ``(H, W)`` uint8/uint16, or ``(H, W, 3|4)`` colour, or a raw Bayer mosaic.
+        what: names the image in errors (file, topic and index).
+        bits: significant bits of 16-bit data (e.g. 12 for a 12-bit sensor stored in
+            16 bits); None: 16. The top 8 significant bits are kept.
+        bayer: ``"rggb"``, ``"bggr"``, ``"gbrg"`` or ``"grbg"`` to demosaic to gray.
+        channels: channel order of colour input, ``"bgr"`` (OpenCV) or ``"rgb"`` (ROS).
+    """
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.dtype == np.uint16:
+        shift = (bits or 16) - 8
+        if not 0 <= shift <= 8:
+            raise LogError(f"{what}: bits must be in 8..16, got {bits}")
+        img = np.clip(img >> shift, 0, 255).astype(np.uint8)
+    if img.dtype != np.uint8:
+        raise LogError(f"{what}: unsupported pixel type {img.dtype} (need 8- or 16-bit)")
+    if bayer is not None:
+        if img.ndim != 2 or bayer not in BAYER_TO_GRAY:
+            raise LogError(f"{what}: cannot demosaic {img.shape} as Bayer {bayer!r}")
+        return cv2.cvtColor(img, BAYER_TO_GRAY[bayer])
+    if img.ndim == 2:
+        return img
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        code = {("bgr", 3): cv2.COLOR_BGR2GRAY, ("bgr", 4): cv2.COLOR_BGRA2GRAY,
+                ("rgb", 3): cv2.COLOR_RGB2GRAY, ("rgb", 4): cv2.COLOR_RGBA2GRAY}
+        return cv2.cvtColor(np.ascontiguousarray(img), code[(channels, img.shape[2])])
+    raise LogError(f"{what}: unsupported image shape {img.shape}")
+
+
+# --------------------------------------------------------------------------- streams
+def clean_table(table: Table, what: str, report: ImportReport) -> Table:
+    """Drop non-finite rows, sort by time, drop duplicate stamps (first kept); report."""
+    t = np.asarray(table.t_ns, dtype=np.int64)
+    v = np.asarray(table.values, dtype=float)
+    v = v.reshape(len(t), -1) if v.size else v.reshape(len(t), max(v.shape[-1:] or (1,)))
+    finite = np.isfinite(v).all(axis=1)
+    if not finite.all():
+        report.fix(f"{what}: dropped {int((~finite).sum())} rows with missing or NaN values")
+        t, v = t[finite], v[finite]
+    if len(t) > 1 and (np.diff(t) < 0).any():
+        report.fix(f"{what}: sorted {len(t)} rows whose stamps were out of order")
+        order = np.argsort(t, kind="stable")
+        t, v = t[order], v[order]
+    if len(t) > 1:
+        dup = np.concatenate([[False], np.diff(t) == 0])
+        if dup.any():
+            report.fix(f"{what}: dropped {int(dup.sum())} rows with duplicate stamps")
+            t, v = t[~dup], v[~dup]
+    return Table(t, v)
+
+
+def clean_frame_stamps(t_ns: np.ndarray, what: str, report: ImportReport) -> np.ndarray:
+    """Boolean keep-mask over camera stamps: a frame whose stamp does not increase on the
+    last kept one is dropped (images stream in order, so frames cannot be re-sorted)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    running = np.maximum.accumulate(t)
+    keep = np.ones(len(t), bool)
+    keep[1:] = t[1:] > running[:-1]
+    n_dup = int((t[1:] == running[:-1]).sum())
+    n_back = int((~keep).sum()) - n_dup
+    if n_dup:
+        report.fix(f"{what}: dropped {n_dup} frames with duplicate stamps")
+    if n_back:
+        report.fix(f"{what}: dropped {n_back} frames whose stamps went backwards")
+    kept = t[keep]
+    if len(kept) > 2:
+        dt = np.diff(kept)
+        med = float(np.median(dt))
+        gaps = dt > 1.5 * med
+        if gaps.any():
+            missing = int(np.round(dt[gaps] / med).sum() - gaps.sum())
+            report.note(f"{what}: {int(gaps.sum())} gaps in the frame stream, about "
+                        f"{missing} dropped frames (nominal period {med / 1e6:.2f} ms)")
+    return keep
+
+
+def shift(table: Table, offset_ns: int) -> Table:
+    """The table with its stamps moved by ``-offset_ns`` (the stream was late)."""
+    return replace(table, t_ns=table.t_ns - np.int64(offset_ns))
+
+
+# --------------------------------------------------------------------------- convert
+def convert(src: Source, dst: str | Path, options: ConvertOptions = ConvertOptions()) -> \
+        ImportReport:
+    """Clean, align and write ``src`` as a v1 log at ``dst``; re-open it to validate.
+
+    Raises:
+        LogError: a stream is empty, nothing overlaps, or an image does not fit the calib.
+    """
+    from bench.logio import open_log
+
+    rep = src.report
+    keep = clean_frame_stamps(src.frame_t_ns, "camera", rep)
+    imu = clean_table(src.imu, "imu", rep)
+    rng = clean_table(src.range_, "range", rep)
+    gt = clean_table(src.groundtruth, "mocap", rep)
+    if len(imu) == 0:
+        raise LogError(f"{src.name}: no IMU samples (the log format needs gyro and accel)")
+    if len(gt) < 2:
+        raise LogError(f"{src.name}: fewer than 2 ground-truth poses")
+    imu = _apply_offset(imu, "imu", options.imu_offset_s, rep)
+    gt = _apply_offset(gt, "mocap", options.mocap_offset_s, rep)
+    for stream in options.estimate_offset:
+        imu, gt = _estimate(src, keep, imu, gt, stream, options, rep)
+
+    t = np.asarray(src.frame_t_ns, np.int64)
+    inside = (t >= gt.t_ns[0]) & (t <= gt.t_ns[-1])
+    n_out = int((keep & ~inside).sum())
+    if n_out:
+        rep.fix(f"camera: dropped {n_out} frames outside the ground-truth span")
+    keep &= inside
+    if options.max_frames is not None and keep.sum() > options.max_frames:
+        idx = np.flatnonzero(keep)
+        keep[idx[options.max_frames:]] = False
+        rep.note(f"camera: kept the first {options.max_frames} of {len(idx)} frames "
+                 "(--max-frames)")
+    if not keep.any():
+        raise LogError(f"{src.name}: no camera frame lies inside the ground-truth span "
+                       f"[{gt.t_ns[0]}, {gt.t_ns[-1]}] ns (check the clocks / offsets)")
+
+    meta = {"name": src.name, "platform": "unknown", "trajectory": "unknown",
+            "speed_mps": None, "lighting": "unknown", "scene": "unknown", "split": "eval",
+            **src.meta}
+    rates = _rates(t[keep], imu, rng, gt)
+    meta["rates_hz"] = {**rates, **meta.get("rates_hz", {})}
+    cam = src.calib.camera
+    _write(src, dst, keep, meta, imu, rng, gt, options.progress, (cam.height, cam.width))
+    open_log(dst)  # validate what was written, exactly as the runner will read it
+    return rep
+
+
+def _apply_offset(table: Table, name: str, offset_s: float, rep: ImportReport) -> Table:
+    if offset_s == 0.0:
+        return table
+    off = int(round(offset_s * 1e9))
+    rep.offsets_ns[name] = rep.offsets_ns.get(name, 0) + off
+    return shift(table, off)
+
+
+def _estimate(src: Source, keep: np.ndarray, imu: Table, gt: Table, stream: str,
+              options: ConvertOptions, rep: ImportReport) -> tuple[Table, Table]:
+    from bench.importers import timeoffset
+
+    cam = src.calib.camera
+    t = np.asarray(src.frame_t_ns, np.int64)
+    images = (img for img, k in zip(src.images(), keep, strict=False) if k)
+    flow = timeoffset.flow_rates(
+        (to_gray8(im, what="camera frame for offset estimation") for im in images),
+        t[keep], cam, progress=options.progress)
+    if stream == "imu":
+        ref_t, ref_w = imu.t_ns, imu.values[:, :3]
+    elif stream == "mocap":
+        ref_t, ref_w = timeoffset.mocap_body_rates(gt.t_ns, gt.values[:, 3:7])
+    else:
+        raise LogError(f"--estimate-offset: unknown stream {stream!r} (imu or mocap)")
+    est = timeoffset.estimate_offset(flow, ref_t, ref_w @ np.asarray(cam.R_body_camera),
+                                     max_offset_s=options.max_offset_s, what=stream)
+    rep.offset_estimates[stream] = {"offset_s": est.offset_ns * 1e-9, "peak_corr": est.peak_corr,
+                                    "max_offset_s": options.max_offset_s,
+                                    "n_intervals": float(est.n_intervals)}
+    rep.offsets_ns[stream] = rep.offsets_ns.get(stream, 0) + est.offset_ns
+    if stream == "imu":
+        return shift(imu, est.offset_ns), gt
+    return imu, shift(gt, est.offset_ns)
+
+
+def _rates(t_frames: np.ndarray, imu: Table, rng: Table, gt: Table) -> dict[str, float]:
+    def rate(t: np.ndarray) -> float | None:
+        return float(round(1e9 / np.median(np.diff(t)), 3)) if len(t) > 1 else None
+
+    return {"camera": rate(t_frames), "imu": rate(imu.t_ns), "range": rate(rng.t_ns),
+            "mocap": rate(gt.t_ns)}
+
+
+def _write(src: Source, dst: str | Path, keep: np.ndarray, meta: dict[str, Any], imu: Table,
+           rng: Table, gt: Table, progress: bool, shape: tuple[int, int]) -> None:
+    from tqdm import tqdm
+
+    from bench.logio import LogWriter
+
+    t = np.asarray(src.frame_t_ns, np.int64)
+    meta = {**meta, "import": src.report.to_dict()}
+    n_seen = 0
+    with LogWriter(dst, calib=src.calib, meta=meta) as w:
+        bar = tqdm(total=int(keep.sum()), desc=f"import {src.name}", unit="frame",
+                   disable=None if progress else True, leave=False)
+        for i, img in enumerate(src.images()):
+            n_seen = i + 1
+            if i >= len(t):
+                break
+            if not keep[i]:
+                continue
+            gray = to_gray8(img, what=f"camera frame {i}")
+            if gray.shape != shape:
+                raise LogError(f"camera frame {i}: image is {gray.shape[1]}x{gray.shape[0]}, "
+                               f"the calibration says {shape[1]}x{shape[0]}")
+            w.add_frame(int(t[i]), gray)
+            bar.update(1)
+        bar.close()
+        if n_seen != len(t):
+            raise LogError(f"{src.name}: {len(t)} camera stamps but {n_seen} images")
+        # The report is final only now (the writer copied meta at construction).
+        w.meta["import"] = src.report.to_dict()
+        w.close(imu=(imu.t_ns, imu.values), range_=(rng.t_ns, rng.values.reshape(-1, 1)),
+                groundtruth=(gt.t_ns, gt.values))
