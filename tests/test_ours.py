@@ -133,3 +133,147 @@ def test_auto_backend_and_bad_name():
     assert scorer.backend in ("onnx", "channels_last") and scorer.max_abs_diff <= 1e-5
     with pytest.raises(ParameterError, match="backend"):
         PatchScorer(FeatureScoreNet(), backend="tpu")
+
+
+# ------------------------------------------------------------------------------ labels
+def _render(n: int, seed: int, px_per_frame: float, size: tuple[int, int]) -> list:
+    """``n`` frames of a level flight over ``tiny_texture(seed)`` (render_plane), the
+    image moving ``px_per_frame`` along u per frame."""
+    h, w = size
+    f = 180.0
+    calib = CameraCalib(width=w, height=h, fx=f, fy=f, cx=(w - 1) / 2, cy=(h - 1) / 2)
+    tex = tiny_texture(seed, 512)
+    return [render_plane(tex, 1.0 / f, calib, R_BODY_CAMERA_THESIS,
+                         np.array([0.0, px_per_frame * k / f, 1.0])) for k in range(n)]
+
+
+def _sequence(n: int = 12, seed: int = 0, size: tuple[int, int] = (160, 220)) -> list:
+    """Frames moving 1.5 px/frame; the right third is fresh noise every frame (its
+    features cannot survive), the rest a static ground texture (its features do)."""
+    rng = np.random.default_rng(seed)
+    h, w = size
+    frames = []
+    for img in _render(n, seed, 1.5, size):
+        noise = cv2.GaussianBlur(rng.integers(0, 256, (h, w // 3)).astype(np.uint8), (3, 3), 0)
+        img[:, w - w // 3:] = noise
+        frames.append(img)
+    return frames
+
+
+def test_window_labels_separate_stable_from_changing_regions():
+    frames = _sequence()
+    conf = LabelConf()
+    ls = window_labels(frames[:conf.horizon + 1], conf)
+    assert ls.patches.shape[1:] == (32, 32) and ls.patches.dtype == np.uint8
+    assert len(ls.labels) == len(ls.patches) > 50
+    u, w = ls.points_px[:, 0], frames[0].shape[1]
+    stable, changing = u < w - w // 3 - 20, u > w - w // 3 + 20
+    assert stable.sum() > 20 and changing.sum() > 20
+    assert ls.labels[stable].mean() > 0.9 and ls.labels[changing].mean() < 0.1
+    with pytest.raises(DatasetError):
+        window_labels(frames[:3], conf)
+
+
+def test_tracks_leaving_the_image_are_censored():
+    frames = _render(6, 3, 12.0, (160, 220))  # 12 px/frame: a strip leaves the view
+    ls = window_labels(frames, LabelConf())
+    assert ls.censored > 0 and ls.labels.mean() > 0.8
+
+
+def test_sequence_labels_balance_and_euroc_reader(tmp_path: Path):
+    frames = _sequence(14)
+    ls = sequence_labels(lambda i: frames[i], len(frames), LabelConf(stride=4))
+    assert 0.2 < ls.labels.mean() < 0.9
+    idx = balance(ls.labels, np.random.default_rng(0))
+    assert ls.labels[idx].mean() == 0.5
+    cam = _write_euroc(tmp_path / "seq", frames)
+    read, n, name = euroc_reader(tmp_path / "seq")
+    assert n == 14 and name == "seq" and read(0).shape == frames[0].shape
+    np.testing.assert_array_equal(read(5), frames[5])
+    (cam / "data" / "0000000005.png").unlink()
+    with pytest.raises(DatasetError, match="missing"):
+        euroc_reader(tmp_path / "seq")
+    with pytest.raises(DatasetError, match="EuRoC"):
+        euroc_reader(tmp_path)
+
+
+def _write_euroc(root: Path, frames: list) -> Path:
+    cam = root / "mav0" / "cam0"
+    (cam / "data").mkdir(parents=True)
+    lines = ["#timestamp [ns],filename"]
+    for k, img in enumerate(frames):
+        cv2.imwrite(str(cam / "data" / f"{k:010d}.png"), img)
+        lines.append(f"{1_000_000_000 + k * 50_000_000},{k:010d}.png")
+    (cam / "data.csv").write_text("\n".join(lines) + "\n")
+    return cam
+
+
+def test_roc_auc():
+    y = np.array([0, 0, 1, 1], np.uint8)
+    assert roc_auc(y, np.array([0.1, 0.2, 0.3, 0.4])) == 1.0
+    assert roc_auc(y, np.array([0.4, 0.3, 0.2, 0.1])) == 0.0
+    assert roc_auc(y, np.array([0.5, 0.5, 0.5, 0.5])) == 0.5
+
+
+# --------------------------------------------------------------------------- estimator
+def _run(est, path: Path) -> list:
+    flight = open_log(path)
+    est.reset(flight.calib.camera)
+    return [est.process(f) for f in flight.iter_frames()]
+
+
+def test_estimator_without_pruning_equals_orb_lk(tmp_path: Path):
+    from methods.orb_lk import OrbLkEstimator
+
+    save_weights(FeatureScoreNet().eval(), tmp_path / "w.pt", {})
+    path = make_tiny_log(tmp_path)
+    keep_all = {"weights": str(tmp_path / "w.pt"), "tau0": 0.0, "tau_min": 0.0, "tau_max": 0.0}
+    ours, base = _run(CnnPrunedOrbEstimator(keep_all), path), _run(OrbLkEstimator(), path)
+    assert not ours[0].valid and ours[0].diagnostics["tau"] == 0.0
+    for a, b in zip(ours[1:], base[1:], strict=True):
+        assert a.valid and b.valid and a.n_detected == b.n_detected == a.n_selected
+        np.testing.assert_allclose(a.disp_px, b.disp_px, atol=1e-6)
+        assert a.scores.shape == (a.n_tracked,) and a.extras["candidates_px"].shape[1] == 2
+
+
+def test_shipped_estimator_prunes_and_tracks(tmp_path: Path):
+    path = make_tiny_log(tmp_path, n_frames=8)
+    est = CnnPrunedOrbEstimator({"n_target": 20, "alpha": 1e-3})
+    ms = _run(est, path)
+    taus = [m.diagnostics["tau"] for m in ms]
+    assert all(0.5 <= t <= 0.8 for t in taus)
+    for m in ms[1:]:
+        assert m.n_tracked <= m.n_selected <= m.n_detected
+        assert m.n_selected == int((m.extras["candidate_scores"] > m.diagnostics["tau"]).sum())
+        if m.valid:  # constant-velocity flight: every tracked feature moves alike
+            np.testing.assert_allclose(m.flow_px.mean(axis=0), m.disp_px)
+            assert np.all(m.scores > m.diagnostics["tau"])
+    assert est.identity()["backend"] in ("onnx", "channels_last")
+    with pytest.raises(ParameterError):
+        CnnPrunedOrbEstimator({"backend": 3})
+
+
+# ----------------------------------------------------------------------------- trainer
+def test_trainer_end_to_end_is_deterministic(tmp_path: Path, capsys):
+    for s in range(2):
+        _write_euroc(tmp_path / f"seq{s}", _sequence(12, seed=s))
+    args = ["--suite", "none", "--euroc", str(tmp_path / "seq0"), "--euroc",
+            str(tmp_path / "seq1"), "--epochs", "2", "--max-windows", "3", "--no-cache"]
+    assert train_main(args + ["--out", str(tmp_path / "a" / "w.pt")]) == 0
+    assert train_main(args + ["--out", str(tmp_path / "b" / "w.pt")]) == 0
+    (na, meta), (nb, _) = (load_weights(tmp_path / d / "w.pt") for d in "ab")
+    for pa, pb in zip(na.parameters(), nb.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    assert meta["params"] == N_PARAMS and len(meta["history"]) == 2
+    assert meta["data"]["train"]["balanced_samples"] > 0
+    assert (tmp_path / "a" / "w.onnx").is_file() and (tmp_path / "a" / "w.json").is_file()
+    assert not (tmp_path / "a" / "w.ckpt").exists()
+    assert "AUC" in capsys.readouterr().out
+    with pytest.raises(DatasetError, match="at least 2"):
+        train_main(["--suite", "none", "--euroc", str(tmp_path / "seq0")])
+
+
+def test_trainer_refuses_evaluation_logs(tmp_path: Path):
+    path = make_tiny_log(tmp_path)  # meta split "eval"
+    with pytest.raises(DatasetError, match="evaluation"):
+        train_main(["--suite", "none", "--logs", str(path), "--logs", str(path)])

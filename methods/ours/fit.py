@@ -82,7 +82,7 @@ def fit(data: dict[str, tuple[np.ndarray, np.ndarray]], stats: dict[str, Any], s
             loss = loss_fn(model.logits(xt[b]), yt[b])
             loss.backward()
             opt.step()
-            total += float(loss) * len(b)
+            total += float(loss.detach()) * len(b)
         ev = _evaluate(model, xv, yv)
         history.append({"epoch": epoch + 1, "train_loss": total / len(perm),
                         **{f"val_{k}": v for k, v in ev.items()}})

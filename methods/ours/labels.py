@@ -55,11 +55,13 @@ class LabelSet:
         patches: ``(N, 32, 32)`` uint8 patches from the start frames.
         labels: ``(N,)`` uint8, 1 = survived ``horizon`` frames.
         censored: tracks dropped because they left the image.
+        points_px: ``(N, 2)`` keypoint positions ``(u, v)`` in the start frames.
     """
 
     patches: np.ndarray
     labels: np.ndarray
     censored: int = 0
+    points_px: np.ndarray | None = None
 
 
 def _tracker(conf: LabelConf) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
@@ -87,7 +89,8 @@ def window_labels(frames: Sequence[np.ndarray], conf: LabelConf,
                                 nlevels=conf.n_levels, fastThreshold=conf.fast_threshold)
     kps = orb.detect(frames[0], None)
     if not kps:
-        return LabelSet(np.zeros((0, 32, 32), np.uint8), np.zeros(0, np.uint8))
+        return LabelSet(np.zeros((0, 32, 32), np.uint8), np.zeros(0, np.uint8), 0,
+                        np.zeros((0, 2), np.float32))
     p0 = cv2.KeyPoint_convert(kps).reshape(-1, 2).astype(np.float32)
     track = _tracker(conf)
     h, w = frames[0].shape
@@ -109,7 +112,7 @@ def window_labels(frames: Sequence[np.ndarray], conf: LabelConf,
         p[idx] = q
     keep = ~censored
     patches = extract_patches(frames[0], p0[keep], normalise=False)
-    return LabelSet(patches, alive[keep].astype(np.uint8), int(censored.sum()))
+    return LabelSet(patches, alive[keep].astype(np.uint8), int(censored.sum()), p0[keep])
 
 
 def sequence_labels(read: Callable[[int], np.ndarray], n_frames: int, conf: LabelConf,
@@ -133,10 +136,12 @@ def sequence_labels(read: Callable[[int], np.ndarray], n_frames: int, conf: Labe
         cache = {i: cache[i] if i in cache else read(i) for i in idx}  # reuse overlaps
         parts.append(window_labels([cache[i] for i in idx], conf, orb))
     if not parts:
-        return LabelSet(np.zeros((0, 32, 32), np.uint8), np.zeros(0, np.uint8))
+        return LabelSet(np.zeros((0, 32, 32), np.uint8), np.zeros(0, np.uint8), 0,
+                        np.zeros((0, 2), np.float32))
     return LabelSet(np.concatenate([q.patches for q in parts]),
                     np.concatenate([q.labels for q in parts]),
-                    sum(q.censored for q in parts))
+                    sum(q.censored for q in parts),
+                    np.concatenate([q.points_px for q in parts]))
 
 
 def balance(labels: np.ndarray, rng: np.random.Generator) -> np.ndarray:

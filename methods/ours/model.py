@@ -11,6 +11,7 @@ exactly 136,001 trainable parameters (checked on every construction).
 from __future__ import annotations
 
 import hashlib
+import json
 import pickle
 from pathlib import Path
 from typing import Any
@@ -85,10 +86,13 @@ def file_sha256(path: Path) -> str:
 
 
 def save_weights(model: FeatureScoreNet, path: Path, meta: dict[str, Any]) -> None:
-    """Write ``{"state_dict", "meta"}`` (meta: plain JSON-like values) to ``path``."""
+    """Write ``{"state_dict", "meta_json"}`` to ``path`` (meta: JSON-serialisable).
+
+    The metadata travels as a JSON string so the file loads with ``weights_only=True``.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()}
-    torch.save({"state_dict": state, "meta": meta}, path)
+    torch.save({"state_dict": state, "meta_json": json.dumps(meta, default=float)}, path)
 
 
 def load_weights(path: str | Path) -> tuple[FeatureScoreNet, dict[str, Any]]:
@@ -107,4 +111,4 @@ def load_weights(path: str | Path) -> tuple[FeatureScoreNet, dict[str, Any]]:
     except (RuntimeError, KeyError, TypeError, OSError, EOFError,
             pickle.UnpicklingError) as exc:
         raise ModelError(f"{path}: not a feature-score weight file ({exc})") from exc
-    return model.eval(), dict(blob.get("meta", {}))
+    return model.eval(), json.loads(blob.get("meta_json", "{}"))

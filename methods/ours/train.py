@@ -80,12 +80,13 @@ def cached_labels(src: Source, conf: LabelConf, cache: Path | None,
     f = cache / f"{key[:20]}.npz" if cache else None
     if f is not None and f.is_file():
         z = np.load(f)
-        return LabelSet(z["patches"], z["labels"], int(z["censored"]))
+        return LabelSet(z["patches"], z["labels"], int(z["censored"]), z["points_px"])
     ls = sequence_labels(src.read, src.n_frames, conf, max_windows=max_windows)
     if f is not None:
         f.parent.mkdir(parents=True, exist_ok=True)
         tmp = f.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, patches=ls.patches, labels=ls.labels, censored=ls.censored)
+        np.savez_compressed(tmp, patches=ls.patches, labels=ls.labels, censored=ls.censored,
+                            points_px=ls.points_px)
         tmp.replace(f)
     return ls
 
