@@ -277,3 +277,24 @@ def test_trainer_refuses_evaluation_logs(tmp_path: Path):
     path = make_tiny_log(tmp_path)  # meta split "eval"
     with pytest.raises(DatasetError, match="evaluation"):
         train_main(["--suite", "none", "--logs", str(path), "--logs", str(path)])
+
+
+def test_tuning_replay_reproduces_the_estimator(tmp_path: Path):
+    from methods.ours.tune import record_log, replay
+
+    torch.manual_seed(3)
+    save_weights(FeatureScoreNet().eval(), tmp_path / "w.pt", {})
+    path = make_tiny_log(tmp_path, n_frames=10)
+    conf = {"weights": str(tmp_path / "w.pt"), "tau0": 0.5, "n_target": 30, "alpha": 2e-3,
+            "tau_min": 0.3, "tau_max": 0.8}
+    direct = _run(CnnPrunedOrbEstimator(conf), path)
+    flight = open_log(path)
+    est = CnnPrunedOrbEstimator(conf)
+    replayed = replay(record_log(flight, est), flight.frame_t_ns, est.conf)
+    assert len({m.diagnostics["tau"] for m in direct}) > 1  # the threshold does move
+    for a, b in zip(direct, replayed, strict=True):
+        assert (a.valid, a.n_detected, a.n_selected, a.n_tracked) == \
+               (b.valid, b.n_detected, b.n_selected, b.n_tracked)
+        assert a.diagnostics == b.diagnostics
+        if a.valid:
+            np.testing.assert_array_equal(a.disp_px, b.disp_px)
