@@ -71,11 +71,16 @@ def spectrum(image: np.ndarray, window: np.ndarray | None) -> np.ndarray:
 
 
 def cross_power(F_prev: np.ndarray, F_cur: np.ndarray) -> np.ndarray:
-    """Normalised cross-power spectrum ``F_cur conj(F_prev) / |.|`` (zero where empty)."""
+    """Normalised cross-power spectrum ``F_cur conj(F_prev) / |.|`` (zero where empty).
+
+    The DC bin is set to zero: the means were removed, so it holds only rounding noise
+    whose normalised phase would add a random +-1/N offset to the surface.
+    """
     R = F_cur * np.conj(F_prev)
     mag = np.abs(R)
     mag += np.finfo(np.float32).tiny  # 0/0 -> 0 where both spectra vanish
     R /= mag
+    R[0, 0] = 0.0
     return R
 
 

@@ -1,0 +1,169 @@
+"""Per-frame cost of orb_lk and fpc, stage by stage, against the bare library calls.
+
+For each resolution a pair of real-photo frames (scikit-image's gravel, tiled, one
+exactly Fourier-shifted by a fractional amount) is processed alternately (a, b, a, ...)
+so every timed call does real work. Reported: median and IQR of ``process()`` and of
+each bare stage (the OpenCV / SciPy / NumPy calls the method wraps, written out
+inline), and the wrapper's overhead relative to the sum of the stage medians. Also the
+forward-transform candidates (numpy.fft, scipy.fft, cv2.dft). One thread everywhere.
+
+    OMP_NUM_THREADS=1 python scripts/time_baselines.py [--repeats 200] [--sizes 640x400 1280x800]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+import scipy.fft as sfft
+from scipy.ndimage import fourier_shift
+from skimage import data
+
+from bench.calib import CameraCalib
+from bench.estimator import Frame, ImuBatch, VelocityEstimator
+from methods.fpc import PhaseCorrelationEstimator, phasecorr
+from methods.orb_lk import OrbLkEstimator
+
+
+def frames(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two ``(H, W)`` uint8 frames, the second shifted by (du, dv) = (-1.3, 0.4) px."""
+    base = np.tile(data.gravel(), (height // 512 + 2, width // 512 + 2)).astype(np.float64)
+    base = base[: height + 128, : width + 128]
+    moved = np.fft.ifft2(fourier_shift(np.fft.fft2(base), (0.4, -1.3))).real
+    crop = (slice(64, 64 + height), slice(64, 64 + width))
+    a = base[crop].astype(np.uint8)
+    b = np.clip(np.rint(moved[crop]), 0, 255).astype(np.uint8)
+    return a, b
+
+
+def interleaved(timers: dict[str, Callable[[int], object]], repeats: int,
+                warmup: int = 10) -> dict[str, tuple[float, float, float]]:
+    """Median, IQR and minimum in ms of each timer, run in turn within every repeat.
+
+    Interleaving exposes all timers to the same machine load, so their ratios (the
+    wrapper overhead) are meaningful on a shared machine. ``i`` alternates the pair.
+    """
+    t = np.empty((len(timers), repeats))
+    for i in range(-warmup, repeats):
+        for j, fn in enumerate(timers.values()):
+            t0 = time.perf_counter()
+            fn(i)
+            if i >= 0:
+                t[j, i] = time.perf_counter() - t0
+    q1, med, q3 = np.percentile(t * 1e3, [25, 50, 75], axis=1)
+    lo = t.min(axis=1) * 1e3
+    return {k: (float(med[j]), float(q3[j] - q1[j]), float(lo[j])) for j, k in enumerate(timers)}
+
+
+def process_timer(est: VelocityEstimator, pair: tuple[np.ndarray, np.ndarray]):
+    h, w = pair[0].shape
+    est.reset(CameraCalib(width=w, height=h, fx=w * 0.82, fy=w * 0.82, cx=w / 2, cy=h / 2))
+    fr = [Frame(index=k, t_ns=k, image=pair[k], imu=ImuBatch.empty(), dt_s=0.01)
+          for k in (0, 1)]
+    est.process(fr[0])
+    return lambda i: est.process(fr[(i + 1) % 2])
+
+
+def orb_lk_stages(pair, conf) -> dict[str, Callable[[int], object]]:
+    c = conf
+    orb = cv2.ORB_create(nfeatures=c["n_features"], scaleFactor=c["scale_factor"],
+                         nlevels=c["n_levels"], fastThreshold=c["fast_threshold"])
+    lk = {"winSize": (c["lk_window"], c["lk_window"]), "maxLevel": c["lk_levels"],
+          "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, c["lk_max_iter"],
+                       c["lk_eps"]), "minEigThreshold": c["lk_min_eig"]}
+    p0 = [cv2.KeyPoint_convert(orb.detect(im, None)).reshape(-1, 1, 2) for im in pair]
+    res = [cv2.calcOpticalFlowPyrLK(pair[k], pair[1 - k], p0[k], None, **lk) for k in (0, 1)]
+
+    def aggregate(i: int) -> np.ndarray:
+        p1, st, _ = res[i % 2]
+        ok = st.ravel() == 1
+        return (p1[ok, 0] - p0[i % 2][ok, 0]).mean(axis=0)
+
+    return {
+        "detect": lambda i: cv2.KeyPoint_convert(orb.detect(pair[i % 2], None)),
+        "track": lambda i: cv2.calcOpticalFlowPyrLK(pair[i % 2], pair[1 - i % 2],
+                                                    p0[i % 2], None, **lk),
+        "aggregate": aggregate,
+    }
+
+
+def fpc_stages(pair, conf) -> dict[str, Callable[[int], object]]:
+    h, w = pair[0].shape
+    win = cv2.createHanningWindow((w, h), cv2.CV_32F)
+    wsum = float(win.sum(dtype=np.float64))
+
+    def window(i: int) -> np.ndarray:
+        f = pair[i % 2].astype(np.float32) * win
+        f -= np.float32(f.sum(dtype=np.float64) / wsum) * win
+        return f
+
+    fw = [window(k) for k in (0, 1)]
+    F = [sfft.rfft2(x, workers=1) for x in fw]
+
+    def cross(i: int) -> np.ndarray:
+        R = F[i % 2] * np.conj(F[1 - i % 2])
+        R /= np.abs(R) + np.finfo(np.float32).tiny
+        return R
+
+    R = cross(0)
+    r = sfft.irfft2(R, s=(h, w), workers=1)
+    return {
+        "window": window,
+        "fft": lambda i: sfft.rfft2(fw[i % 2], workers=1),
+        "cross-power": cross,
+        "ifft": lambda i: sfft.irfft2(R, s=(h, w), workers=1),
+        "peak": lambda i: phasecorr.find_peak(r),
+    }
+
+
+def fft_candidates(pair) -> dict[str, Callable[[int], object]]:
+    f = pair[0].astype(np.float32)
+    return {"numpy.fft.rfft2": lambda i: np.fft.rfft2(f),
+            "scipy.fft.rfft2 (float32)": lambda i: sfft.rfft2(f, workers=1),
+            "cv2.dft (CCS packed)": lambda i: cv2.dft(f),
+            "cv2.dft (complex out)": lambda i: cv2.dft(f, flags=cv2.DFT_COMPLEX_OUTPUT)}
+
+
+def report(title: str, proc: tuple[float, float, float],
+           stages: dict[str, tuple[float, float, float]]) -> None:
+    """Print one method's table; overhead = process() / sum of its bare stages - 1."""
+    total = sum(m for m, _, _ in stages.values())
+    total_min = sum(m for _, _, m in stages.values())
+    print(f"  {title}: process() median {proc[0]:.3f} ms (IQR {proc[1]:.3f}, min {proc[2]:.3f})")
+    for k, (m, iqr, lo) in stages.items():
+        print(f"    {k:<12} {m:8.3f} ms (IQR {iqr:.3f}, min {lo:.3f})")
+    print(f"    {'sum':<12} {total:8.3f} ms (min {total_min:.3f})   wrapper overhead: "
+          f"{100 * (proc[0] / total - 1):+.1f} % on medians, "
+          f"{100 * (proc[2] / total_min - 1):+.1f} % on minima")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=200)
+    ap.add_argument("--sizes", nargs="+", default=["640x400", "1280x800"])
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    print(f"OpenCV {cv2.__version__}, NumPy {np.__version__}, threads: cv2=1, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "
+          f"repeats={args.repeats}")
+    for size in args.sizes:
+        w, h = (int(x) for x in size.split("x"))
+        pair = frames(w, h)
+        print(f"{w}x{h}")
+        for est, stages in ((OrbLkEstimator(), orb_lk_stages), (PhaseCorrelationEstimator(),
+                                                                 fpc_stages)):
+            res = interleaved({"process": process_timer(est, pair), **stages(pair, est.conf)},
+                              args.repeats)
+            report(est.name, res.pop("process"), res)
+        print("  forward FFT candidates:")
+        for k, (m, iqr, lo) in interleaved(fft_candidates(pair), args.repeats).items():
+            print(f"    {k:<26} {m:8.3f} ms (IQR {iqr:.3f}, min {lo:.3f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,162 @@
+"""fpc: against cv2.phaseCorrelate and scikit-image, sub-pixel accuracy, caching, a tiny log."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from skimage import data
+from skimage.registration import phase_cross_correlation
+
+from bench.errors import BenchError, ParameterError
+from bench.logio import open_log
+from methods.fpc import PhaseCorrelationEstimator, phase_correlate, phasecorr
+from tests.conftest import make_tiny_log
+from tests.test_orb_lk import calib_for, crop, frame, run_pair, shifted
+
+
+def test_surface_matches_a_float64_reference() -> None:
+    # the normalised cross-power spectrum and its inverse, straight from the definition
+    rng = np.random.default_rng(0)
+    a = rng.random((64, 96))
+    b = np.roll(a, (5, -7), axis=(0, 1)) + 0.1 * rng.random((64, 96))
+    Fa, Fb = np.fft.fft2(a - a.mean()), np.fft.fft2(b - b.mean())
+    C = Fb * np.conj(Fa)
+    C[0, 0] = 0.0  # the mean carries no shift
+    ref = np.fft.ifft2(C / np.maximum(np.abs(C), 1e-300)).real
+    R = phasecorr.cross_power(phasecorr.spectrum(a, None), phasecorr.spectrum(b, None))
+    r = phasecorr.correlation_surface(R, a.shape)
+    np.testing.assert_allclose(r, ref, atol=2e-5)
+
+
+@pytest.mark.parametrize("shift", [(3, -5), (-11, 0), (17, 23)])
+def test_integer_circular_shifts_agree_with_cv2_and_skimage(shift) -> None:
+    img = data.camera()[::2, ::2].astype(np.float64)
+    dv, du = shift
+    moved = np.roll(img, (dv, du), axis=(0, 1))
+    ours = phase_correlate(img, moved, window=False).shift_px
+    (cx, cy), _ = cv2.phaseCorrelate(img, moved)
+    sk, _, _ = phase_cross_correlation(moved, img, normalization="phase")
+    np.testing.assert_allclose(ours, [du, dv], atol=1e-6)
+    np.testing.assert_allclose([cx, cy], [du, dv], atol=0.01)
+    np.testing.assert_allclose(sk[::-1], [du, dv], atol=1e-9)  # skimage: (row, col)
+
+
+@pytest.mark.parametrize("name", ["gravel", "camera"])
+def test_fractional_shifts_against_cv2_and_skimage(name: str) -> None:
+    # same windowed inputs for all three; skimage refines by a 1/100 px upsampled DFT,
+    # cv2 by a 5x5 weighted centroid (coarse: it is biased towards the integer peak)
+    img = getattr(data, name)()
+    rng = np.random.default_rng(2)
+    for du, dv in rng.uniform(-3, 3, (3, 2)):
+        a, b = crop(img), shifted(img, du, dv)
+        win = cv2.createHanningWindow(a.shape[::-1], cv2.CV_64F)
+        fa = (a - np.average(a, weights=win)) * win
+        fb = (b - np.average(b, weights=win)) * win
+        ours = phase_correlate(a, b).shift_px
+        (cx, cy), _ = cv2.phaseCorrelate(fa, fb)
+        sk = phase_cross_correlation(fb, fa, upsample_factor=100, normalization="phase")[0]
+        truth = np.array([du, dv])
+        err_ours = np.hypot(*(ours - truth))
+        err_sk = np.hypot(*(sk[::-1] - truth))
+        err_cv = np.hypot(cx - du, cy - dv)
+        assert err_ours < 0.01 and err_sk < 0.02, (err_ours, err_sk)
+        assert np.hypot(*(ours - sk[::-1])) < 0.02
+        assert err_cv < 0.6 and err_ours < err_cv
+
+
+@pytest.mark.parametrize(("name", "tol"), [("gravel", 0.01), ("brick", 0.03), ("grass", 0.01),
+                                           ("camera", 0.01), ("moon", 0.06)])
+def test_subpixel_accuracy_on_photographs(name: str, tol: float) -> None:
+    img = getattr(data, name)()
+    rng = np.random.default_rng(1)
+    est = PhaseCorrelationEstimator()
+    for du, dv in rng.uniform(-3, 3, (3, 2)):
+        m = run_pair(est, crop(img), shifted(img, du, dv))
+        assert m.valid and m.diagnostics["psr"] > 50
+        assert np.hypot(*(m.disp_px - [du, dv])) < tol, (name, du, dv, m.disp_px)
+
+
+def test_upsampled_dft_refinement_is_within_its_grid() -> None:
+    img = data.grass()
+    est = PhaseCorrelationEstimator({"subpixel": "upsample", "upsample_factor": 50})
+    m = run_pair(est, crop(img), shifted(img, -2.37, 1.61))
+    np.testing.assert_allclose(m.disp_px, [-2.37, 1.61], atol=0.5 / 50 + 0.005)
+    m = run_pair(PhaseCorrelationEstimator({"subpixel": "integer"}), crop(img),
+                 shifted(img, -2.37, 1.61))
+    np.testing.assert_array_equal(m.disp_px, [-2, 2])
+
+
+def test_unrelated_frames_are_invalid_and_related_ones_valid() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 256, (240, 320), dtype=np.uint8)
+    b = rng.integers(0, 256, (240, 320), dtype=np.uint8)
+    m = run_pair(PhaseCorrelationEstimator(), a, b)
+    assert not m.valid and m.diagnostics["psr"] < PhaseCorrelationEstimator.default_conf[
+        "min_psr"]
+    assert m.diagnostics["peak"] < 0.05
+    img = data.brick()
+    m = run_pair(PhaseCorrelationEstimator(), crop(img), shifted(img, 0.5, 0.5))
+    assert m.valid and m.diagnostics["peak"] > 0.5
+
+
+def test_spectrum_is_computed_once_per_frame(monkeypatch) -> None:
+    img = data.gravel()
+    seq = [crop(img), shifted(img, 0.7, -0.2), shifted(img, 1.9, 0.4)]
+    calls = []
+    real = phasecorr.spectrum
+    monkeypatch.setattr(phasecorr, "spectrum", lambda *a: calls.append(1) or real(*a))
+    est = PhaseCorrelationEstimator()
+    est.reset(calib_for(seq[0]))
+    ms = [est.process(frame(k, im)) for k, im in enumerate(seq)]
+    assert len(calls) == 3  # one forward transform per frame: the previous one is reused
+    monkeypatch.setattr(phasecorr, "spectrum", real)
+    for k in (1, 2):
+        np.testing.assert_allclose(ms[k].disp_px, phase_correlate(seq[k - 1], seq[k]).shift_px,
+                                   atol=1e-9)
+    np.testing.assert_allclose(ms[2].disp_px, [1.2, 0.6], atol=0.01)
+
+
+def test_downscale_and_sigma() -> None:
+    img = data.gravel()
+    est = PhaseCorrelationEstimator({"downscale": 2, "sigma_k_px": 3.0})
+    m = run_pair(est, crop(img), shifted(img, 2.6, -1.3))
+    np.testing.assert_allclose(m.disp_px, [2.6, -1.3], atol=0.1)
+    np.testing.assert_allclose(m.sigma_px, 3.0 / m.diagnostics["psr"])
+    assert run_pair(PhaseCorrelationEstimator(), crop(img), crop(img)).sigma_px is None
+
+
+def test_bad_configuration_and_input_raise_clear_errors() -> None:
+    with pytest.raises(ParameterError, match="window must be one of"):
+        PhaseCorrelationEstimator({"window": "hamming"})
+    with pytest.raises(ParameterError, match="subpixel"):
+        PhaseCorrelationEstimator({"subpixel": "gauss"})
+    with pytest.raises(ParameterError, match="downscale"):
+        PhaseCorrelationEstimator({"downscale": 0})
+    est = PhaseCorrelationEstimator()
+    img = crop(data.gravel())
+    with pytest.raises(BenchError, match="reset"):
+        est.process(frame(0, img))
+    est.reset(calib_for(img))
+    with pytest.raises(BenchError, match="uint8"):
+        est.process(frame(0, np.zeros((10, 10, 3), np.uint8)))
+    est.process(frame(0, img))
+    with pytest.raises(BenchError, match="expected"):
+        est.process(frame(1, img[:, :200]))
+    est = PhaseCorrelationEstimator({"downscale": 64})
+    est.reset(calib_for(img))
+    with pytest.raises(BenchError, match="downscale"):
+        est.process(frame(0, img))
+
+
+def test_tiny_log_displacement_matches_the_flight(tmp_path) -> None:
+    # see test_orb_lk: features (and the whole image) move (+0.3, +0.1) f / 30 px per frame
+    log = open_log(make_tiny_log(tmp_path, n_frames=6, width=320, height=200))
+    cam = log.calib.camera
+    est = PhaseCorrelationEstimator()
+    est.reset(cam)
+    ms = [est.process(f) for f in log.iter_frames()]
+    assert not ms[0].valid and all(m.valid for m in ms[1:])
+    expected = np.array([0.3 * cam.fx, 0.1 * cam.fy]) / 30.0
+    disp = np.array([m.disp_px for m in ms[1:]])
+    np.testing.assert_allclose(disp, np.broadcast_to(expected, disp.shape), atol=0.05)
