@@ -298,6 +298,7 @@ class Row:
     status: str  # ok | REGRESSION | faster | new | missing | not compared
     median_ms: float | None = None
     iqr_ms: float | None = None
+    ref_ms: float | None = None
     norm: float | None = None
     base_norm: float | None = None
     change: float | None = None
@@ -321,7 +322,8 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
     base: dict[str, dict[str, Any]] = baseline["benchmarks"]
     rows = []
     for c in current.values():
-        common = {"median_ms": c.median_s * 1e3, "iqr_ms": c.iqr_s * 1e3, "norm": c.norm}
+        common = {"median_ms": c.median_s * 1e3, "iqr_ms": c.iqr_s * 1e3,
+                  "ref_ms": c.ref_median_s * 1e3, "norm": c.norm}
         b = base.get(c.key)
         if b is None:
             rows.append(Row(c.key, c.group, "new", **common, note="not in baseline"))
@@ -354,14 +356,15 @@ def _fmt(x: float | None, spec: str) -> str:
 
 def format_table(rows: Sequence[Row], *, threshold: float = DEFAULT_THRESHOLD) -> str:
     """A fixed-width table plus a one-line summary (what CI prints)."""
-    head = ("benchmark", "group", "median ms", "IQR ms", "norm", "base", "change", "status")
+    head = ("benchmark", "group", "median ms", "IQR ms", "ref ms", "norm", "base", "change",
+            "status")
     body = [(r.key, r.group or "-", _fmt(r.median_ms, ".3f"), _fmt(r.iqr_ms, ".3f"),
-             _fmt(r.norm, ".3f"), _fmt(r.base_norm, ".3f"),
+             _fmt(r.ref_ms, ".3f"), _fmt(r.norm, ".3f"), _fmt(r.base_norm, ".3f"),
              "-" if r.change is None else f"x{r.change:.2f}",
              r.status + (f" ({r.note})" if r.note else "")) for r in rows]
     widths = [max(len(h), *(len(line[i]) for line in body)) if body else len(h)
               for i, h in enumerate(head)]
-    lines = ["  ".join(c.ljust(w) if i in (0, 1, 7) else c.rjust(w)
+    lines = ["  ".join(c.ljust(w) if i in (0, 1, 8) else c.rjust(w)
                        for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
              for cells in (head, *body)]
     lines.insert(1, "-" * len(lines[0]))
@@ -377,5 +380,5 @@ def format_table(rows: Sequence[Row], *, threshold: float = DEFAULT_THRESHOLD) -
 def format_run(current: dict[str, Combined]) -> str:
     """The table without a baseline (``bench perf show``)."""
     rows = [Row(c.key, c.group, "", median_ms=c.median_s * 1e3, iqr_ms=c.iqr_s * 1e3,
-                norm=c.norm) for c in current.values()]
+                ref_ms=c.ref_median_s * 1e3, norm=c.norm) for c in current.values()]
     return "\n".join(format_table(rows).splitlines()[:-1])
