@@ -17,6 +17,7 @@ from bench.errors import BenchError
 COMMANDS = (
     "bench.cli.list_cmd",
     "bench.cli.train_cmd",
+    "bench.cli.datasets_cmd",
     "bench.cli.run_cmd",
     "bench.cli.new_method_cmd",
     "bench.cli.perf_cmd",

@@ -1,0 +1,271 @@
+"""Suites: named sets of logs, generated on first use and cached.
+
+A suite is a manifest ``datasets/suites/<name>.yaml`` that expands to
+:class:`~bench.synth.generate.FlightSpec` s. Each log is cached under
+``datasets/cache/<suite>/<log>/`` and reused only while the cache key in its
+``meta.json`` (hash of generator version + every parameter) matches.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import itertools
+import json
+import os
+import re
+from contextlib import contextmanager
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bench.errors import DatasetError
+
+MANIFEST_DIR = Path(__file__).resolve().parents[1] / "datasets" / "suites"
+
+
+@dataclass(frozen=True)
+class SuiteInfo:
+    """What ``bench datasets`` shows for a suite."""
+
+    name: str
+    description: str
+    logs: tuple[str, ...]
+    generated: tuple[bool, ...]
+    disk_bytes: int
+    folder: Path
+
+    @property
+    def complete(self) -> bool:
+        return all(self.generated)
+
+
+def manifest_dir() -> Path:
+    return Path(os.environ.get("OFBENCH_SUITES", MANIFEST_DIR))
+
+
+def _manifests() -> dict[str, Path]:
+    d = manifest_dir()
+    return {p.stem: p for p in sorted(d.glob("*.yaml"))} if d.is_dir() else {}
+
+
+def _load_manifest(name: str) -> dict[str, Any]:
+    found = _manifests()
+    if name not in found:
+        known = ", ".join(found) or "none"
+        raise DatasetError(f"unknown suite '{name}' (known: {known}; or give a log folder)")
+    try:
+        data = yaml.safe_load(found[name].read_text())
+    except yaml.YAMLError as exc:
+        raise DatasetError(f"{found[name]}: invalid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise DatasetError(f"{found[name]}: a suite manifest must be a mapping")
+    return data
+
+
+def _set(d: dict, dotted: str, value: Any) -> None:
+    *head, last = dotted.split(".")
+    for k in head:
+        d = d.setdefault(k, {})
+    d[last] = value
+
+
+def _get(d: dict, dotted: str) -> Any:
+    for k in dotted.split("."):
+        d = d[k]
+    return d
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = json.loads(json.dumps(base))
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def expand_manifest(data: dict[str, Any], suite: str) -> list[dict[str, Any]]:
+    """Manifest -> flight dicts: ``defaults`` x ``matrix``, then ``by``, ``cycle``, ``logs``."""
+    defaults = data.get("defaults", {}) or {}
+    matrix = data.get("matrix", {}) or {}
+    rows = []
+    for combo in itertools.product(*matrix.values()) if matrix else [()]:
+        d = json.loads(json.dumps(defaults))
+        for key, value in zip(matrix, combo, strict=True):
+            _set(d, key, value)
+        rows.append(d)
+    for key, table in (data.get("by", {}) or {}).items():
+        for d in rows:
+            rows_val = table.get(_get(d, key))
+            if rows_val is None:
+                raise DatasetError(f"suite {suite}: 'by.{key}' has no entry for {_get(d, key)!r}")
+            d.update(_merge(d, rows_val))
+    for i, d in enumerate(rows):
+        for key, values in (data.get("cycle", {}) or {}).items():
+            _set(d, key, values[i % len(values)])
+    rows += [_merge(defaults, extra) for extra in data.get("logs", []) or []]
+    template = data.get("name", "{motion.kind}")
+    for d in rows:
+        if "name" not in d:
+            try:
+                d["name"] = re.sub(r"\{([\w.]+)\}", lambda m, d=d: str(_get(d, m.group(1))),
+                                   template)
+            except (KeyError, TypeError) as exc:
+                raise DatasetError(f"suite {suite}: name template needs {exc}") from exc
+        # Stable per-log seed from suite and name (reordering a manifest changes nothing).
+        d.setdefault("seed", int(hashlib.sha256(f"{suite}/{d['name']}".encode()).hexdigest()[:8],
+                                 16) % (2**31))
+    names = [d["name"] for d in rows]
+    if len(set(names)) != len(names):
+        raise DatasetError(f"suite {suite}: duplicate log names")
+    return rows
+
+
+def flight_spec(d: dict[str, Any]):
+    """A :class:`~bench.synth.generate.FlightSpec` from a manifest row (clear errors)."""
+    from bench.synth.generate import FlightSpec
+    from bench.synth.motion import MotionParams
+    from bench.synth.render import CameraParams
+
+    d = dict(d)
+    try:
+        motion_d = dict(d.pop("motion"))
+        if "replay" in motion_d or motion_d.get("kind") == "replay":
+            from bench.synth.replay import ReplayParams
+
+            motion_d.pop("kind", None)
+            motion = ReplayParams(**motion_d)
+        else:
+            motion = MotionParams(**motion_d)
+        camera = CameraParams(**d.pop("camera", {}))
+        known = {f.name for f in fields(FlightSpec)}
+        bad = set(d) - known
+        if bad:
+            raise DatasetError(f"log {d.get('name')}: unknown keys {sorted(bad)}")
+        for key in ("phenomena", "imu_bias_init_sigma"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return FlightSpec(motion=motion, camera=camera, **d)
+    except (TypeError, KeyError) as exc:
+        raise DatasetError(f"log {d.get('name')}: malformed entry ({exc})") from exc
+
+
+def suite_specs(name: str) -> list:
+    """The flight specs of suite ``name``."""
+    return [flight_spec(d) for d in expand_manifest(_load_manifest(name), name)]
+
+
+def _cached_key(folder: Path) -> str | None:
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+        return meta.get("provenance", {}).get("key")
+    except (OSError, ValueError):
+        return None
+
+
+@contextmanager
+def _lock(folder: Path):
+    """Exclusive lock: parallel callers never write the same log twice."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def suite_folder(name: str) -> Path:
+    from bench.synth import cache_root
+
+    return cache_root() / name
+
+
+def build_suite(name: str, *, force: bool = False, progress: bool = True) -> list[Path]:
+    """Generate every missing or stale log of suite ``name``; return all log folders."""
+    from bench.synth.generate import generate_log
+
+    specs = suite_specs(name)
+    folder = suite_folder(name)
+    out: list[Path] = []
+    with _lock(folder):
+        todo = [s for s in specs if force or _cached_key(folder / s.name) != s.key()]
+        bar = None
+        if todo and progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), unit="log", desc=f"generating {name}", leave=True)
+        for spec in specs:
+            path = folder / spec.name
+            if spec in todo:
+                if bar is not None:
+                    bar.set_postfix_str(spec.name)
+
+                    def tick(done: int, total: int, _b=bar, _n=spec.name) -> None:
+                        _b.set_postfix_str(f"{_n} {done}/{total}", refresh=False)
+                        _b.refresh()
+
+                generate_log(spec, path, progress=tick if bar is not None else None)
+                if bar is not None:
+                    bar.update(1)
+            out.append(path)
+        if bar is not None:
+            bar.close()
+    return out
+
+
+def suite_logs(spec: str, *, generate: bool = True, progress: bool = True) -> list[Path]:
+    """Log folders of a suite name, one log folder, or a folder of log folders.
+
+    Suites are generated on first use (``generate=True``) and cached.
+
+    Raises:
+        DatasetError: unknown name, a folder with no logs, or a suite not yet generated
+            while ``generate`` is False.
+    """
+    p = Path(spec).expanduser()
+    if p.is_dir():
+        if (p / "meta.json").is_file():
+            return [p]
+        logs = sorted(c for c in p.iterdir() if (c / "meta.json").is_file())
+        if not logs:
+            raise DatasetError(f"{p}: neither a log folder nor a folder of log folders")
+        return logs
+    if spec not in _manifests():
+        if "/" in spec or os.sep in spec:
+            raise DatasetError(f"{spec}: no such log folder")
+        _load_manifest(spec)  # raises with the list of known suites
+    if generate:
+        return build_suite(spec, progress=progress)
+    specs = suite_specs(spec)
+    folder = suite_folder(spec)
+    stale = [s.name for s in specs if _cached_key(folder / s.name) != s.key()]
+    if stale:
+        raise DatasetError(f"suite {spec}: {len(stale)} log(s) not generated or stale "
+                           f"(run: bench datasets generate {spec})")
+    return [folder / s.name for s in specs]
+
+
+def _du(path: Path) -> int:
+    if not path.exists():
+        return 0
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def list_suites() -> dict[str, SuiteInfo]:
+    """Every manifest with its logs, which are generated (key matches) and disk size."""
+    out = {}
+    for name in _manifests():
+        data = _load_manifest(name)
+        specs = suite_specs(name)
+        folder = suite_folder(name)
+        gen = tuple(_cached_key(folder / s.name) == s.key() for s in specs)
+        out[name] = SuiteInfo(name=name, description=str(data.get("description", "")),
+                              logs=tuple(s.name for s in specs), generated=gen,
+                              disk_bytes=sum(_du(folder / s.name) for s in specs),
+                              folder=folder)
+    return out
