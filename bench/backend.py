@@ -1,0 +1,277 @@
+"""The shared back-end: every method's measurements -> metric velocity -> fused state.
+
+:func:`run_backend` is the one entry point the runner calls. Per camera frame it takes the
+method's :class:`~bench.estimator.Measurement`, turns it into a planar camera-frame
+velocity (eq. 15-18, :mod:`bench.geometry`), chains it to the world (eq. 1-5), and fuses
+it with the IMU and range sensor in the error-state EKF (eq. 19-28, :mod:`bench.fusion`).
+Parameters are the ``fusion`` section of the configuration (``--set fusion.key=value``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench import geometry
+from bench.errors import BenchError, ParameterError
+from bench.estimator import Measurement, merge_conf
+from bench.fusion import models
+from bench.fusion.eskf import ErrorStateEKF, ImuNoise, quat_to_R
+from bench.logio import FlightLog
+from bench.metrics import resample
+from bench.trajectory import Trajectory
+
+DEFAULT_BACKEND_CONF: dict[str, Any] = {
+    "derotation": "thesis",  # "thesis" (eq. 17-18) | "exact" (infinite homography)
+    "altitude": "range",  # "range" (thesis: h = r) | "range_cos_tilt" (h = r cos(tilt))
+    "range_model": "height",  # "height" (r = p_z / cos(tilt)) | "vz" (thesis eq. 23) | "off"
+    "sigma_cam_mps": 0.05,  # camera velocity 1-sigma when the method gives no sigma_px
+    "sigma_range_m": None,  # None: the log's RangeSpec.sigma_m
+    "gyro_noise_density": None,  # None: the log's ImuSpec values (rad/s/sqrt(Hz), ...)
+    "accel_noise_density": None,
+    "gyro_random_walk": None,
+    "accel_random_walk": None,
+    "range_max_age_s": 0.1,  # an older range reading is not used to scale the flow
+    "ground_z_m": 0.0,  # height of the flat floor in W
+    "init_sigma_p_m": 0.001,  # initial 1-sigma; the initial state is ground truth
+    "init_sigma_v_mps": 0.01,
+    "init_sigma_att_rad": 0.005,
+    "init_sigma_bg_radps": 0.005,
+    "init_sigma_ba_mps2": 0.05,
+    "gating": False,  # chi-square gating of camera and range updates
+    "gating_prob": 0.99,
+}
+_CHOICES = {"derotation": ("thesis", "exact"), "altitude": ("range", "range_cos_tilt"),
+            "range_model": ("height", "vz", "off")}
+_FROM_LOG = ("sigma_range_m", "gyro_noise_density", "accel_noise_density",
+             "gyro_random_walk", "accel_random_walk")
+
+
+@dataclass(frozen=True)
+class BackendResult:
+    """Back-end output for one log (``F`` camera frames).
+
+    Attributes:
+        t_ns: ``(F,)`` camera times.
+        v_camera_mps: ``(F, 2)`` planar camera-frame velocity after eq. 16-18, NaN if invalid.
+        v_world_meas_mps: ``(F, 3)`` that measurement chained to W (eq. 1-5), NaN if invalid;
+            its optical-axis component comes from the EKF prediction.
+        estimate: EKF state at every camera time (p, q, v in W), after that frame's update.
+        P: ``(F, 15, 15)`` error-state covariance (dp, dv, dtheta, db_g, db_a).
+        conf: effective parameters, noise values resolved from the log.
+        ekf_time_s: wall time of the fusion alone (geometry excluded).
+        stats: counts (updates, rejections, fallbacks) and timings.
+    """
+
+    t_ns: np.ndarray
+    v_camera_mps: np.ndarray
+    v_world_meas_mps: np.ndarray
+    estimate: Trajectory
+    P: np.ndarray
+    conf: dict
+    ekf_time_s: float
+    stats: dict = field(default_factory=dict)
+
+
+def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
+    """Defaults < ``conf``, type-checked, with ``None`` noise values taken from the log."""
+    c = dict(merge_conf(DEFAULT_BACKEND_CONF, conf, owner="fusion"))
+    for key, choices in _CHOICES.items():
+        if c[key] not in choices:
+            raise ParameterError(f"fusion.{key} must be one of {', '.join(choices)}, "
+                                 f"got {c[key]!r}")
+    imu, rng = log.calib.imu, log.calib.range
+    logv = {"sigma_range_m": rng.sigma_m, "gyro_noise_density": imu.gyro_noise_density,
+            "accel_noise_density": imu.accel_noise_density,
+            "gyro_random_walk": imu.gyro_random_walk,
+            "accel_random_walk": imu.accel_random_walk}
+    for key in _FROM_LOG:
+        if c[key] is None:
+            c[key] = float(logv[key])
+        elif isinstance(c[key], bool) or not isinstance(c[key], int | float):
+            raise ParameterError(f"fusion.{key} must be a number or null, got {c[key]!r}")
+        c[key] = float(c[key])
+    for key, value in c.items():
+        if (key.startswith(("sigma_", "init_sigma_")) or key in _FROM_LOG) and value <= 0:
+            raise ParameterError(f"fusion.{key} must be positive, got {value}")
+    if not 0.0 < c["gating_prob"] < 1.0:
+        raise ParameterError("fusion.gating_prob must lie in (0, 1)")
+    c["noise_source"] = {k: ("conf" if (conf or {}).get(k) is not None else "log")
+                         for k in _FROM_LOG}
+    return c
+
+
+def _initial_filter(log: FlightLog, c: Mapping[str, Any]) -> ErrorStateEKF:
+    gt0, ok = resample(log.groundtruth, log.frame_t_ns[:1], max_gap_s=None)
+    if not ok[0] or gt0.v_world_mps is None:
+        raise BenchError(f"{log.path}: no ground truth at the first frame for the initial state")
+    sig = np.repeat([c["init_sigma_p_m"], c["init_sigma_v_mps"], c["init_sigma_att_rad"],
+                     c["init_sigma_bg_radps"], c["init_sigma_ba_mps2"]], 3)
+    noise = ImuNoise(c["gyro_noise_density"], c["accel_noise_density"],
+                     c["gyro_random_walk"], c["accel_random_walk"])
+    return ErrorStateEKF(p=gt0.p_world_m[0], v=gt0.v_world_mps[0], q=gt0.q_world_body[0],
+                         P0=np.diag(sig ** 2), noise=noise,
+                         gate_prob=c["gating_prob"] if c["gating"] else None)
+
+
+def _check_measurements(log: FlightLog, measurements: Sequence[Measurement]) -> None:
+    if len(measurements) != len(log):
+        raise BenchError(f"{log.name}: {len(measurements)} measurements for {len(log)} frames")
+    t = np.fromiter((m.t_ns for m in measurements), np.int64, len(measurements))
+    bad = np.nonzero(t != log.frame_t_ns)[0]
+    if len(bad):
+        raise BenchError(f"{log.name}: measurement {bad[0]} has t_ns={t[bad[0]]}, frame has "
+                         f"{log.frame_t_ns[bad[0]]}")
+
+
+def run_backend(log: FlightLog, measurements: Sequence[Measurement],
+                conf: Mapping | None = None) -> BackendResult:
+    """Fuse one log's measurements (one per frame, in frame order) with its IMU and range.
+
+    The filter starts at the first frame from ground truth (the thesis's "initial pose
+    known"), zero biases; it propagates with every IMU sample and updates with each range
+    reading and each valid camera measurement, in time order.
+
+    Raises:
+        BenchError: measurements do not match the frames, or ground truth is missing.
+        ParameterError: a bad ``fusion`` parameter.
+    """
+    c = resolve_conf(log, conf)
+    _check_measurements(log, measurements)
+    cam = log.calib.camera
+    R_bc = np.asarray(cam.R_body_camera, dtype=float)
+    t_bc = np.asarray(cam.t_body_camera_m, dtype=float)
+    axis = np.asarray(log.calib.range.axis_body, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    ekf = _initial_filter(log, c)
+
+    F = len(log)
+    tf = log.frame_t_ns
+    t0 = int(tf[0])
+    imu_t, imu_v = log.imu.t_ns, log.imu.values
+    rng_t, rng_v = log.range.t_ns, log.range.values[:, 0]
+    # IMU: the sample in force at t0 (zero-order hold), then every later one up to the end
+    j0 = max(int(np.searchsorted(imu_t, t0, side="right")) - 1, 0)
+    j1 = int(np.searchsorted(imu_t, tf[-1], side="right"))
+    imu_s = (imu_t[j0:j1] - t0) * 1e-9
+    imu_rows = imu_v[j0:j1]
+    # update events: (time, kind, index); range before camera at equal times
+    r0, r1 = np.searchsorted(rng_t, [t0, tf[-1]], side="right")
+    events = [((int(rng_t[k]) - t0) * 1e-9, 0, k) for k in range(r0, r1)] \
+        if c["range_model"] != "off" else []
+    events += [((int(tf[k]) - t0) * 1e-9, 1, k) for k in range(1, F)]
+    events.sort()
+
+    v_cam_out = np.full((F, 2), np.nan)
+    v_world_out = np.full((F, 3), np.nan)
+    p_out, v_out, q_out = np.zeros((F, 3)), np.zeros((F, 3)), np.zeros((F, 4))
+    P_out = np.zeros((F, 15, 15))
+    p_out[0], v_out[0], q_out[0], P_out[0] = ekf.p, ekf.v, ekf.q, ekf.P
+    st = {"n_cam_updates": 0, "n_cam_rejected": 0, "n_cam_invalid": 0, "n_no_range": 0,
+          "n_range_updates": 0, "n_range_rejected": 0, "n_exact": 0, "n_thesis": 0,
+          "n_direct": 0, "nis_cam_sum": 0.0, "sigma_cam_sum": 0.0}
+    prev_alt: tuple[float, float] | None = None  # (t_s, altitude) for the v_z model
+    sigma_r = c["sigma_range_m"]
+    geo_time = 0.0
+    if len(imu_s) == 0:
+        raise BenchError(f"{log.name}: no IMU samples within the frames' time span")
+    t_cur = 0.0
+    u = imu_rows[0]  # held backwards if the IMU starts after the first frame
+    jn = 1 if imu_s[0] <= 0.0 else 0
+    start = time.perf_counter()
+    for t_ev, kind, k in events:
+        # zero-order hold: the sample in force, then each sample up to t_ev, for its span
+        je = int(np.searchsorted(imu_s, t_ev, side="right"))
+        rows = np.concatenate([u[None], imu_rows[jn:je]])
+        knots = np.concatenate([[t_cur], imu_s[jn:je], [t_ev]])
+        ekf.propagate_batch(rows[:, :3], rows[:, 3:], np.diff(knots))
+        u, jn, t_cur = rows[-1], je, t_ev
+        if kind == 0:
+            r = float(rng_v[k])
+            if not models.range_valid_geometry(ekf, axis):
+                continue
+            if c["range_model"] == "height":
+                hx, H = models.range_height(ekf, axis, c["ground_z_m"])
+                out = ekf.update(np.array([r]) - hx, H, np.array([[sigma_r ** 2]]))
+            else:
+                alt = r * float(geometry.range_cos_tilt(ekf.R, axis))
+                prev, prev_alt = prev_alt, (t_ev, alt)
+                if prev is None or t_ev - prev[0] > c["range_max_age_s"]:
+                    continue
+                dt = t_ev - prev[0]
+                hx, H = models.range_vertical_velocity(ekf)
+                z = (alt - prev[1]) / dt
+                out = ekf.update(np.array([z]) - hx, H, np.array([[2 * (sigma_r / dt) ** 2]]))
+            st["n_range_updates" if out.accepted else "n_range_rejected"] += 1
+            continue
+        # camera frame k: previous frame k-1 -> k
+        g0 = time.perf_counter()
+        m = measurements[k]
+        dt = (int(tf[k]) - int(tf[k - 1])) * 1e-9
+        w_body = ekf.acc_w_dt / ekf.acc_t if ekf.acc_t > 0 else np.zeros(3)
+        R_b0_b1 = quat_to_R(ekf.acc_q)
+        ekf.reset_interval()
+        z, sigma = _camera_measurement(m, ekf, c, cam, dt, w_body, R_b0_b1, rng_t, rng_v,
+                                       int(tf[k]), axis, st)
+        geo_time += time.perf_counter() - g0
+        if z is not None:
+            hx, H, v_cam_pred = models.camera_velocity(ekf, R_bc, w_body, t_bc)
+            v_cam_out[k] = z
+            v_world_out[k] = geometry.camera_to_world(
+                np.array([z[0], z[1], v_cam_pred[2]]), R_bc, ekf.R,
+                w_body_radps=w_body, t_body_camera_m=t_bc)
+            out = ekf.update(z - hx, H, np.diag(sigma ** 2))
+            st["sigma_cam_sum"] += float(sigma.mean())
+            if out.accepted:
+                st["n_cam_updates"] += 1
+                st["nis_cam_sum"] += out.nis
+            else:
+                st["n_cam_rejected"] += 1
+        p_out[k], v_out[k], q_out[k], P_out[k] = ekf.p, ekf.v, ekf.q, ekf.P
+    total = time.perf_counter() - start
+    st["nis_cam_mean"] = st.pop("nis_cam_sum") / max(st["n_cam_updates"], 1)
+    n_cam = st["n_cam_updates"] + st["n_cam_rejected"]
+    st["sigma_cam_mean_mps"] = st.pop("sigma_cam_sum") / max(n_cam, 1)
+    st["geometry_time_s"] = geo_time
+    st["n_imu_samples"] = len(imu_s)
+    est = Trajectory(tf.copy(), p_out, q_out, v_out)
+    return BackendResult(t_ns=tf.copy(), v_camera_mps=v_cam_out, v_world_meas_mps=v_world_out,
+                         estimate=est, P=P_out, conf=c, ekf_time_s=total - geo_time, stats=st)
+
+
+def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any], cam,
+                        dt: float, w_body: np.ndarray, R_b0_b1: np.ndarray,
+                        rng_t: np.ndarray, rng_v: np.ndarray, t_ns: int, axis: np.ndarray,
+                        st: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``((2,) v_cam_mps, (2,) sigma_mps)`` of one frame, or ``(None, None)`` if unusable."""
+    if not m.valid:
+        st["n_cam_invalid"] += 1
+        return None, None
+    sigma = np.full(2, c["sigma_cam_mps"])
+    if m.v_camera_mps is not None:
+        z = np.asarray(m.v_camera_mps, dtype=float).reshape(2)
+        st["n_direct"] += 1
+    else:
+        j = int(np.searchsorted(rng_t, t_ns, side="right")) - 1
+        if j < 0 or (t_ns - int(rng_t[j])) * 1e-9 > c["range_max_age_s"]:
+            st["n_no_range"] += 1
+            return None, None
+        h = geometry.altitude(float(rng_v[j]), mode=c["altitude"], R_world_body=ekf.R,
+                              axis_body=axis)
+        z, how = geometry.measured_camera_velocity(
+            calib=cam, dt_s=dt, h_m=h, w_body_radps=w_body, R_b0_b1=R_b0_b1,
+            disp_px=m.disp_px, points_px=m.points_px, flow_px=m.flow_px,
+            derotation=c["derotation"])
+        st["n_" + how] += 1
+        if m.sigma_px is not None:
+            sp = np.broadcast_to(np.asarray(m.sigma_px, dtype=float).reshape(-1), (2,))
+            if np.all(np.isfinite(sp)) and np.all(sp > 0):
+                sigma = np.abs(h) * sp / (np.array([cam.fx, cam.fy]) * dt)
+    if not np.all(np.isfinite(z)):
+        st["n_cam_invalid"] += 1
+        return None, None
+    return z, sigma
