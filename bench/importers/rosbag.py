@@ -64,8 +64,8 @@ def _stamp(msg: Any) -> int:
     return int(s.sec) * 1_000_000_000 + int(s.nanosec)
 
 
-def _pick_topics(path: Path, reader, topics: dict[str, str | None],
-                 rep: ImportReport) -> dict[str, Any]:
+def _pick_topics(path: Path, reader, topics: dict[str, str | None], rep: ImportReport,
+                 required: tuple[str, ...]) -> dict[str, Any]:
     """``{"image": connections, ...}`` for every stream found, validated against its type."""
     by_topic: dict[str, list] = {}
     for c in reader.connections:
@@ -88,10 +88,10 @@ def _pick_topics(path: Path, reader, topics: dict[str, str | None],
         if len(cands) == 1:
             out[stream] = by_topic[cands[0]]
             rep.note(f"{stream} topic not given: using the only one, {cands[0]}")
-        elif len(cands) > 1 and stream in REQUIRED:
+        elif len(cands) > 1 and stream in required:
             raise LogError(f"{path}: several {stream} topics ({', '.join(sorted(cands))}); "
                            f"choose one with --{stream.replace('_', '-')}-topic")
-        elif stream in REQUIRED:
+        elif stream in required:
             raise LogError(f"{path}: no {stream} topic of type {' or '.join(types)} "
                            f"(has: {listing})")
     return out
@@ -131,7 +131,7 @@ def decode_image(msg: Any, msgtype: str, *, what: str, bits: int | None) -> np.n
 def read_rosbag(src: str | Path, *, topics: dict[str, str | None] | None = None,
                 stamps: str = "header", calib: CameraCalib | None = None,
                 R_world_mocap: np.ndarray | None = None, bits: int | None = None,
-                name: str | None = None) -> Source:
+                name: str | None = None, need_mocap: bool = True) -> Source:
     """Scan a bag (sensor tables, frame stamps) and return a streaming source.
 
     Args:
@@ -141,6 +141,7 @@ def read_rosbag(src: str | Path, *, topics: dict[str, str | None] | None = None,
         calib: camera calibration; None: from the ``camera_info`` topic.
         R_world_mocap: alignment of the mocap frame (default identity: ROS is z-up).
         bits: significant bits of 16-bit images.
+        need_mocap: False when ground truth comes from elsewhere (a Motive CSV).
     """
     path = Path(src)
     if stamps not in ("header", "receive"):
@@ -148,7 +149,8 @@ def read_rosbag(src: str | Path, *, topics: dict[str, str | None] | None = None,
     rep = ImportReport()
     reader = _open(path)
     try:
-        cons = _pick_topics(path, reader, dict(topics or {}), rep)
+        required = REQUIRED if need_mocap else tuple(r for r in REQUIRED if r != "mocap")
+        cons = _pick_topics(path, reader, dict(topics or {}), rep, required)
         imu, rng, gt, t_frames, info, rng_spec = _scan(path, reader, cons, stamps, rep)
     finally:
         reader.close()
@@ -164,7 +166,8 @@ def read_rosbag(src: str | Path, *, topics: dict[str, str | None] | None = None,
     R_wm = np.eye(3) if R_world_mocap is None else np.asarray(R_world_mocap, float)
     topic_names = {k: v[0].topic for k, v in cons.items()}
     log_calib = LogCalib(camera=calib, range=rng_spec,
-                         mocap=MocapSpec(model=topic_names["mocap"], R_world_mocap=R_wm))
+                         mocap=MocapSpec(model=topic_names.get("mocap", "external"),
+                                         R_world_mocap=R_wm))
     img_topic = topic_names["image"]
 
     def images() -> Iterator[np.ndarray]:

@@ -1,0 +1,186 @@
+"""``bench import FORMAT SRC DST``: convert a recording into a v1 log (docs/importers.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+FORMATS = ("euroc", "rosbag", "ros1", "ros2", "matlab")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "import", help="convert EuRoC, ROS bag or MATLAB recordings into a log",
+        description="Streams a recording into the suite's log format, validating it and "
+        "reporting every fix (dropped frames, duplicate stamps, clock offsets).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("format", choices=FORMATS, help="source format (ros1/ros2 = rosbag)")
+    p.add_argument("src", help="EuRoC folder, bag file/folder, or .mat file")
+    p.add_argument("dst", help="log folder to write")
+    p.add_argument("--mapping", help="YAML naming topics (rosbag) or variables (matlab)")
+    p.add_argument("--calib", help="camera calibration YAML (Kalibr camchain or OpenCV)")
+    p.add_argument("--camera", default="cam0", help="camera in a camchain / EuRoC folder")
+    p.add_argument("--name", help="log name (default: the source's)")
+    g = p.add_argument_group("ROS bags")
+    for stream in ("image", "imu", "range", "mocap", "camera-info"):
+        g.add_argument(f"--{stream}-topic", help=f"{stream} topic (default: the only one)")
+    g.add_argument("--stamps", choices=("header", "receive"), help="message time source "
+                   "(default header)")
+    g.add_argument("--bits", type=int, help="significant bits of 16-bit images (default 16)")
+    g = p.add_argument_group("ground truth")
+    g.add_argument("--gt", default="auto", help="EuRoC: state_groundtruth_estimate0, vicon0, "
+                   "leica0 or auto")
+    g.add_argument("--mocap-csv", help="OptiTrack Motive CSV export to use as ground truth")
+    g.add_argument("--mocap-body", help="rigid body in the Motive CSV (default: the only one)")
+    g.add_argument("--mocap-t0-ns", type=int, help="log time of the take's Time 0 (default: "
+                   "the first camera frame)")
+    g.add_argument("--euler-extrinsic", action="store_true",
+                   help="Motive Euler angles are extrinsic (default intrinsic)")
+    g.add_argument("--mocap-alignment", help="R_world_mocap: yup, identity or 9 numbers "
+                   "row-major (default: yup for Motive/MATLAB, identity for EuRoC/ROS)")
+    g = p.add_argument_group("clocks and limits")
+    g.add_argument("--imu-offset-s", type=float, default=0.0,
+                   help="known IMU lag behind the camera clock (s)")
+    g.add_argument("--mocap-offset-s", type=float, default=0.0,
+                   help="known mocap lag behind the camera clock (s)")
+    g.add_argument("--estimate-offset", action="append", choices=("imu", "mocap"), default=[],
+                   help="estimate and apply this stream's offset from rotation rates "
+                   "(repeatable)")
+    g.add_argument("--max-offset-s", type=float, default=0.2, help="offset search half-width")
+    g.add_argument("--max-frames", type=int, help="keep only the first N frames")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _load_mapping(path: str | None) -> tuple[dict[str, Any], Path]:
+    import yaml
+
+    from bench.errors import LogError
+
+    if path is None:
+        return {}, Path.cwd()
+    p = Path(path)
+    if not p.is_file():
+        raise LogError(f"{p}: mapping file not found")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise LogError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    if not isinstance(data, dict):
+        raise LogError(f"{p}: mapping must be a YAML mapping")
+    return data, p.resolve().parent
+
+
+def parse_alignment(value: Any, default: str) -> Any:
+    """``yup`` / ``identity`` / 9 numbers (string or list) -> ``(3, 3)`` rotation."""
+    import numpy as np
+
+    from bench.errors import LogError
+    from bench.frames import R_WORLD_MOCAP_YUP
+
+    value = default if value is None else value
+    if isinstance(value, str):
+        if value.lower() in ("yup", "y-up", "optitrack"):
+            return R_WORLD_MOCAP_YUP.copy()
+        if value.lower() in ("identity", "zup", "z-up", "world"):
+            return np.eye(3)
+        value = value.replace(",", " ").split()
+    try:
+        R = np.asarray(value, float).reshape(3, 3)
+    except ValueError as exc:
+        raise LogError(f"--mocap-alignment: expected yup, identity or 9 numbers ({exc})") \
+            from exc
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise LogError("--mocap-alignment: not a proper rotation matrix")
+    return R
+
+
+def run(args) -> int:
+    from bench.errors import LogError
+    from bench.importers.calib_yaml import read_camera_yaml
+    from bench.importers.common import ConvertOptions, convert
+
+    mapping, base = _load_mapping(args.mapping)
+    calib_path = args.calib or (str(base / mapping["calib"]) if "calib" in mapping else None)
+    calib = read_camera_yaml(calib_path, camera=args.camera) if calib_path else None
+    align = args.mocap_alignment or mapping.get("mocap_alignment")
+    mocap_csv = args.mocap_csv or (str(base / mapping["mocap_csv"]) if "mocap_csv" in mapping
+                                   else None)
+    fmt = "rosbag" if args.format in ("ros1", "ros2") else args.format
+    if fmt == "euroc":
+        from bench.importers.euroc import read_euroc
+
+        src = read_euroc(args.src, gt=args.gt, camera=args.camera, name=args.name)
+        if calib is not None:
+            from dataclasses import replace
+
+            src.calib = replace(src.calib, camera=calib)
+    elif fmt == "rosbag":
+        from bench.importers.rosbag import read_rosbag
+
+        topics = dict(mapping.get("topics") or {})
+        for stream in ("image", "imu", "range", "mocap", "camera_info"):
+            flag = getattr(args, f"{stream}_topic")
+            if flag:
+                topics[stream] = flag
+        bits = args.bits or mapping.get("bits")
+        src = read_rosbag(args.src, topics=topics, stamps=args.stamps or mapping.get(
+            "stamps", "header"), calib=calib, R_world_mocap=parse_alignment(align, "identity"),
+            bits=bits, name=args.name, need_mocap=mocap_csv is None)
+    else:
+        from bench.importers.matlab import read_matlab
+
+        if calib is None:
+            raise LogError("matlab import needs a camera calibration: --calib or 'calib:' in "
+                           "the mapping")
+        if not mapping:
+            raise LogError("matlab import needs --mapping (which variables hold what)")
+        src = read_matlab(args.src, mapping, calib=calib, base_dir=base, name=args.name,
+                          R_world_mocap=parse_alignment(align, "yup"),
+                          gt_override=_empty_gt() if mocap_csv else None)
+    if mocap_csv:
+        _attach_motive(src, mocap_csv, args, mapping, align)
+    opts = ConvertOptions(imu_offset_s=args.imu_offset_s, mocap_offset_s=args.mocap_offset_s,
+                          estimate_offset=tuple(dict.fromkeys(args.estimate_offset)),
+                          max_offset_s=args.max_offset_s, max_frames=args.max_frames,
+                          progress=not args.no_progress)
+    rep = convert(src, args.dst, opts)
+    from bench.logio import open_log
+
+    log = open_log(args.dst)
+    print(f"wrote {args.dst}: {len(log)} frames, {len(log.imu.t_ns)} IMU, "
+          f"{len(log.range.t_ns)} range, {len(log.groundtruth)} ground-truth samples")
+    for line in rep.lines():
+        print(f"  {line}")
+    for k, est in rep.offset_estimates.items():
+        print(f"  estimated {k} offset {est['offset_s'] * 1e3:+.2f} ms "
+              f"(correlation {est['peak_corr']:.2f} over {int(est['n_intervals'])} intervals)")
+    return 0
+
+
+def _empty_gt():
+    from bench.importers.common import Table
+
+    return Table.empty(7)
+
+
+def _attach_motive(src, csv: str, args, mapping: dict, align: Any) -> None:
+    """Replace the source's ground truth by a Motive take; clock from --mocap-t0-ns."""
+    from dataclasses import replace
+
+    from bench.importers.optitrack import read_motive_csv
+
+    t0 = args.mocap_t0_ns if args.mocap_t0_ns is not None else mapping.get("mocap_t0_ns")
+    if t0 is None:
+        t0 = int(src.frame_t_ns[0])
+        src.report.note("Motive take Time 0 aligned with the first camera frame "
+                        "(set --mocap-t0-ns, or refine with --estimate-offset mocap)")
+    take = read_motive_csv(csv, body=args.mocap_body or mapping.get("mocap_body"),
+                           t0_ns=int(t0), R_world_mocap=parse_alignment(align, "yup"),
+                           euler_intrinsic=not args.euler_extrinsic, report=src.report)
+    src.groundtruth = take.table
+    src.calib = replace(src.calib, mocap=replace(src.calib.mocap, model=f"Motive:{take.body}",
+                                                 rate_hz=take.rate_hz,
+                                                 R_world_mocap=take.R_world_mocap))
+    src.meta.setdefault("provenance", {})["mocap_csv"] = str(Path(csv).resolve())

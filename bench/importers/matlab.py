@@ -1,0 +1,270 @@
+"""MATLAB ``.mat`` logs (Quanser / Simulink on the QDrone2) -> a streaming Source.
+
+Simulink writes signals in two layouts, both read here:
+
+* **To File** (and ``Array`` with time): a matrix whose first row is time and whose
+  other rows are the signals, ``(1 + n, N)``; a ``(N, 1 + n)`` matrix with time in the
+  first column is accepted too (``layout: columns``).
+* **To Workspace, Structure With Time**: a struct with ``time (N,)`` and
+  ``signals.values (N, n)``; or any ``(N, n)`` / ``(n, N)`` array plus a ``time``
+  variable named in the mapping.
+
+v7 files are read with ``scipy.io.loadmat``, v7.3 (HDF5) with ``h5py`` (arrays are
+transposed back to MATLAB's order). A mapping YAML names the variables (dotted paths
+reach into structs); see ``docs/importers.md``. Images come from a folder (sorted file
+names) or a video file (OpenCV), one per camera timestamp.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from bench.calib import CameraCalib, LogCalib, MocapSpec
+from bench.errors import LogError
+from bench.frames import R_FLU_FRD, euler_zyx_to_matrix, matrix_to_quat_wxyz
+from bench.importers.common import ImportReport, Source, Table
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".pgm", ".bmp", ".tif", ".tiff")
+_FRAMES = {"flu": np.eye(3), "frd": R_FLU_FRD}
+
+
+class MatFile:
+    """Variables of a v7 or v7.3 .mat file, fetched by dotted path (``data.imu.time``)."""
+
+    def __init__(self, path: str | Path) -> None:
+        import h5py
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise LogError(f"{self.path}: .mat file not found")
+        self._h5 = None
+        if h5py.is_hdf5(self.path):
+            self._h5 = h5py.File(self.path, "r")
+            self.version = "7.3"
+            return
+        import scipy.io
+
+        try:
+            self._vars = scipy.io.loadmat(self.path, simplify_cells=True)
+        except (ValueError, NotImplementedError, TypeError, OSError) as exc:
+            raise LogError(f"{self.path}: not a readable MATLAB file ({exc})") from exc
+        self.version = "7"
+
+    def names(self) -> list[str]:
+        keys = self._h5.keys() if self._h5 is not None else self._vars.keys()
+        return sorted(k for k in keys if not k.startswith("_") and k != "#refs#")
+
+    def get(self, dotted: str) -> Any:
+        """The variable at ``dotted``: a float ndarray (squeezed) or a dict of fields."""
+        node: Any = self._h5 if self._h5 is not None else self._vars
+        done = []
+        for part in dotted.split("."):
+            keys = list(node.keys()) if hasattr(node, "keys") else []
+            if part not in keys:
+                where = ".".join(done) or "the file"
+                has = ", ".join(k for k in keys if not k.startswith(("_", "#"))) or "nothing"
+                raise LogError(f"{self.path}: no variable '{dotted}' ({where} has: {has})")
+            node = node[part]
+            done.append(part)
+        return self._value(node, dotted)
+
+    def _value(self, node: Any, dotted: str) -> Any:
+        import h5py
+
+        if isinstance(node, h5py.Group):
+            return {k: self._value(node[k], f"{dotted}.{k}") for k in node}
+        if isinstance(node, dict):
+            return node
+        if isinstance(node, h5py.Dataset):
+            node = np.asarray(node[()]).T  # HDF5 stores MATLAB's column-major transposed
+        try:
+            return np.squeeze(np.asarray(node, dtype=float))
+        except (TypeError, ValueError) as exc:
+            raise LogError(f"{self.path}: variable '{dotted}' is not numeric") from exc
+
+    def close(self) -> None:
+        if self._h5 is not None:
+            self._h5.close()
+
+
+def read_signal(mat: MatFile, spec: dict, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(t (N,), values (N, n))`` of a mapping entry ``{var, [time], [layout]}``."""
+    if not isinstance(spec, dict) or "var" not in spec:
+        raise LogError(f"mapping: {what} needs 'var: <variable name>'")
+    name, value = spec["var"], mat.get(spec["var"])
+    layout = spec.get("layout", "auto")
+    if isinstance(value, dict):
+        sig = value.get("signals")
+        vals = sig.get("values") if isinstance(sig, dict) else value.get("values")
+        if "time" not in value or vals is None:
+            raise LogError(f"{mat.path}: struct '{name}' has no time and signals.values "
+                           f"(fields: {', '.join(value)})")
+        t, v = np.atleast_1d(np.asarray(value["time"], float)), np.asarray(vals, float)
+    elif "time" in spec:
+        t, v = np.atleast_1d(mat.get(spec["time"])), np.asarray(value)
+    else:
+        arr = np.asarray(value)
+        if arr.ndim != 2:
+            raise LogError(f"{mat.path}: '{name}' is {arr.shape}; a signal without a 'time' "
+                           "entry must be a To File matrix (time in the first row)")
+        if layout == "auto":
+            layout = "rows" if _increasing(arr[0]) and not (
+                arr.shape[0] > arr.shape[1] and _increasing(arr[:, 0])) else "columns"
+        if layout not in ("rows", "columns"):
+            raise LogError(f"mapping: {what}.layout must be auto, rows or columns")
+        t, v = (arr[0], arr[1:].T) if layout == "rows" else (arr[:, 0], arr[:, 1:])
+    v = v.reshape(len(v), -1) if v.ndim < 2 else v
+    if v.shape[0] != len(t) and v.ndim == 2 and v.shape[1] == len(t):
+        v = v.T
+    if v.shape[0] != len(t):
+        raise LogError(f"{mat.path}: '{name}' has {v.shape[0]} samples but its time has {len(t)}")
+    return t, v
+
+
+def _increasing(x: np.ndarray) -> bool:
+    return len(x) > 1 and bool(np.all(np.diff(x) > 0))
+
+
+def _cols(v: np.ndarray, spec: dict, key: str, n: int, what: str, mat: MatFile) -> np.ndarray:
+    idx = spec.get(key)
+    if not isinstance(idx, list) or len(idx) != n or not all(isinstance(i, int) for i in idx):
+        raise LogError(f"mapping: {what}.{key} must list {n} signal indices (0-based)")
+    if max(idx) >= v.shape[1] or min(idx) < 0:
+        raise LogError(f"{mat.path}: {what}.{key} {idx} out of range: '{spec['var']}' has "
+                       f"{v.shape[1]} signals")
+    return v[:, idx] * float(spec.get(f"{key}_scale", 1.0))
+
+
+def _to_ns(t: np.ndarray, mapping: dict) -> np.ndarray:
+    scale = float(mapping.get("time_scale", 1.0))
+    return np.round(np.asarray(t, float) * scale * 1e9).astype(np.int64) + \
+        np.int64(mapping.get("t0_ns", 0))
+
+
+def _rotation(value: Any, what: str) -> np.ndarray:
+    if isinstance(value, str) and value in _FRAMES:
+        return _FRAMES[value]
+    R = np.asarray(value, float) if not isinstance(value, str) else np.zeros(0)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or \
+            np.linalg.det(R) < 0:
+        raise LogError(f"mapping: {what} must be flu, frd or a 3x3 rotation")
+    return R
+
+
+def read_matlab(src: str | Path, mapping: dict, *, calib: CameraCalib,
+                R_world_mocap: np.ndarray, base_dir: Path, name: str | None = None,
+                gt_override: Table | None = None) -> Source:
+    """Read a .mat log as ``mapping`` describes (``camera``, ``imu``, ``range``, ``mocap``).
+
+    Args:
+        base_dir: folder relative image paths are resolved against (the mapping's).
+        gt_override: ground truth from elsewhere (a Motive CSV); ``mocap`` may be absent.
+    """
+    rep = ImportReport()
+    mat = MatFile(src)
+    try:
+        cam = mapping.get("camera")
+        if not isinstance(cam, dict) or "time" not in cam or "images" not in cam:
+            raise LogError("mapping: camera needs 'time' (variable) and 'images' (folder or video)")
+        t_cam = mat.get(cam["time"])
+        t_cam = np.asarray(t_cam, float)
+        if t_cam.ndim == 2:  # a To File matrix: time is its first row
+            t_cam = t_cam[0]
+        frame_t = _to_ns(np.atleast_1d(t_cam), mapping)
+
+        spec = mapping.get("imu")
+        t, v = read_signal(mat, spec, "imu")
+        R_bi = _rotation(spec.get("frame", "flu"), "imu.frame")
+        gyro = _cols(v, spec, "gyro", 3, "imu", mat) @ R_bi.T
+        accel = _cols(v, spec, "accel", 3, "imu", mat) @ R_bi.T
+        imu = Table(_to_ns(t, mapping), np.hstack([gyro, accel]))
+
+        rng = Table.empty(1)
+        if "range" in mapping:
+            spec = mapping["range"]
+            t, v = read_signal(mat, spec, "range")
+            r = v[:, int(spec.get("index", 0))] * float(spec.get("scale", 1.0))
+            lo, hi = float(spec.get("min_m", 0.0)), float(spec.get("max_m", np.inf))
+            ok = np.isfinite(r) & (r >= lo) & (r <= hi) & (r > 0)
+            if not ok.all():
+                rep.fix(f"range: dropped {int((~ok).sum())} readings outside [{lo}, {hi}] m")
+            rng = Table(_to_ns(t, mapping)[ok], r[ok, None])
+        else:
+            rep.note("no range in the mapping: range.csv is empty")
+
+        gt = gt_override if gt_override is not None else _mocap(mat, mapping)
+    finally:
+        mat.close()
+
+    images = _image_stream(cam["images"], base_dir)
+    return Source(name=name or Path(src).stem,
+                  calib=LogCalib(camera=calib, mocap=MocapSpec(R_world_mocap=R_world_mocap)),
+                  frame_t_ns=frame_t, images=images, imu=imu, range_=rng, groundtruth=gt,
+                  report=rep, meta={"platform": mapping.get("platform", "qdrone2"),
+                                    "provenance": {"importer": "bench.importers.matlab",
+                                                   "source": str(Path(src).resolve()),
+                                                   "mat_version": mat.version}})
+
+
+def _mocap(mat: MatFile, mapping: dict) -> Table:
+    spec = mapping.get("mocap")
+    if spec is None:
+        raise LogError("mapping: no 'mocap' entry (or give --mocap-csv)")
+    t, v = read_signal(mat, spec, "mocap")
+    p = _cols(v, spec, "position", 3, "mocap", mat)
+    if "quaternion" in spec:
+        q = _cols(v, spec, "quaternion", 4, "mocap", mat)  # listed in w, x, y, z order
+        n = np.linalg.norm(q, axis=1, keepdims=True)
+        q = q / np.where(n > 0, n, np.nan)
+    elif "euler" in spec:
+        e = _cols(v, spec, "euler", 3, "mocap", mat)  # roll, pitch, yaw (thesis eq. 3)
+        if spec.get("degrees", False):
+            e = np.deg2rad(e)
+        q = matrix_to_quat_wxyz(np.stack([euler_zyx_to_matrix(*row) for row in e])) \
+            if len(e) else np.zeros((0, 4))
+    else:
+        raise LogError("mapping: mocap needs 'quaternion' (w, x, y, z indices) or 'euler'")
+    cols = [p, q]
+    if "velocity" in spec:
+        cols.append(_cols(v, spec, "velocity", 3, "mocap", mat))
+    return Table(_to_ns(t, mapping), np.hstack(cols))
+
+
+def _image_stream(images: str, base_dir: Path):
+    path = Path(images)
+    path = path if path.is_absolute() else base_dir / path
+    if path.is_dir():
+        files = sorted(f for f in path.iterdir() if f.suffix.lower() in IMAGE_EXTS)
+        if not files:
+            raise LogError(f"{path}: no image files ({', '.join(IMAGE_EXTS)})")
+
+        def from_folder() -> Iterator[np.ndarray]:
+            for f in files:
+                img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+                if img is None:
+                    raise LogError(f"{f}: corrupt or unreadable image")
+                yield img
+
+        return from_folder
+    if not path.is_file():
+        raise LogError(f"{path}: image folder or video not found")
+
+    def from_video() -> Iterator[np.ndarray]:
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            raise LogError(f"{path}: OpenCV cannot open the video")
+        try:
+            while True:
+                ok, img = cap.read()
+                if not ok:
+                    return
+                yield img
+        finally:
+            cap.release()
+
+    return from_video
