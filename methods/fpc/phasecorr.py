@@ -62,7 +62,7 @@ def spectrum(image: np.ndarray, window: np.ndarray | None) -> np.ndarray:
     """
     f = np.asarray(image, dtype=np.float32)
     if window is None:
-        f = f - f.mean(dtype=np.float64)
+        f = f - np.float32(f.mean(dtype=np.float64))  # a float64 scalar would upcast f
     else:
         f = f * window
         # remove the windowed mean: (f - m) w has zero DC and no window "ghost" peak at 0
