@@ -298,3 +298,36 @@ def test_tuning_replay_reproduces_the_estimator(tmp_path: Path):
         assert a.diagnostics == b.diagnostics
         if a.valid:
             np.testing.assert_array_equal(a.disp_px, b.disp_px)
+
+
+def test_ground_reprojection_matches_exact_flight(tmp_path: Path):
+    from methods.ours.groundtruth import GroundReprojector
+
+    flight = open_log(make_tiny_log(tmp_path, n_frames=6, v_world_mps=(0.6, 0.3)))
+    g = GroundReprojector(flight)
+    a, b = flight.read_image(0), flight.read_image(3)
+    p0 = cv2.goodFeaturesToTrack(a, 50, 0.01, 8).reshape(-1, 1, 2)
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(21, 21), maxLevel=3)
+    ok = st.ravel() == 1
+    err = np.linalg.norm(p1[ok, 0] - g.map(0, 3, p0[ok, 0]), axis=1)
+    moved = np.linalg.norm(p1[ok, 0] - p0[ok, 0], axis=1)
+    assert np.median(moved) > 3 and np.median(err) < 0.1
+    np.testing.assert_allclose(g.map(2, 2, p0[:, 0]), p0[:, 0], atol=1e-6)
+
+
+def test_reprojection_check_rejects_features_that_do_not_move_with_the_floor():
+    frames = _render(6, 0, 2.0, (160, 220))
+    blob = tiny_texture(9, 256)[:160, :70]
+    for img in frames:  # a textured "shadow" fixed in the image while the floor moves
+        img[:, 150:] = blob
+    p0 = cv2.goodFeaturesToTrack(frames[0][:, :120], 30, 0.01, 8).reshape(-1, 1, 2)
+    p1, _, _ = cv2.calcOpticalFlowPyrLK(frames[0], frames[1], p0, None)
+    d = np.median((p1 - p0)[:, 0], axis=0)  # the floor's image motion per frame
+    conf = LabelConf()
+    no_gt = window_labels(frames, conf)
+    with_gt = window_labels(frames, conf, reproject=lambda j, p: p + j * d)
+    on_blob = with_gt.points_px[:, 0] > 160
+    assert on_blob.sum() > 10 and np.linalg.norm(d) > 1.5
+    assert no_gt.labels[no_gt.points_px[:, 0] > 160].mean() > 0.9  # FB alone keeps them
+    assert with_gt.labels[on_blob].mean() < 0.1
+    assert with_gt.labels[with_gt.points_px[:, 0] < 130].mean() > 0.9

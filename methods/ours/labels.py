@@ -2,10 +2,14 @@
 
 For a start frame k, ORB candidates (the estimator's detector) are tracked forward with
 pyramidal LK (the estimator's parameters) through frames k+1 .. k+L. A candidate
-*survives* (label 1) if every step succeeds: LK status ok both ways and a
-forward-backward error below ``fb_max_px``. It fails (label 0) at the first step that
-does not. A live track that reaches the image border is *censored* and dropped: leaving
-the field of view says nothing about the patch's appearance.
+*survives* (label 1) if every step succeeds: LK status ok both ways, a forward-backward
+error below ``fb_max_px`` and, where the sequence has ground-truth poses (generated
+logs), a reprojection error below ``reproj_max_px`` (the tracked point against the
+start point carried through the ground plane by the true poses: this catches features
+that track well but do not move with the floor, e.g. on the drone's shadow, a moving
+highlight or a 3-D object). It fails (label 0) at the first step that does not. A live
+track that reaches the image border is *censored* and dropped: leaving the field of
+view says nothing about the patch's appearance.
 
 Patches are kept raw (uint8) so that training normalises them with the very function
 the estimator uses.
@@ -30,7 +34,8 @@ class LabelConf:
     """Label-builder parameters (detector and LK match ``ours``' defaults)."""
 
     horizon: int = 5  # L, frames a feature must survive
-    fb_max_px: float = 0.5  # forward-backward error bound per step
+    fb_max_px: float = 0.25  # forward-backward error bound per step
+    reproj_max_px: float = 4.0  # ground-truth reprojection bound (mocap noise ~1 px)
     border_px: float = 2.0  # a track within this margin of the border is censored
     stride: int = 3  # start a window every `stride` frames
     n_features: int = 500
@@ -76,12 +81,17 @@ def _tracker(conf: LabelConf) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
     return track
 
 
+Reprojector = Callable[[int, np.ndarray], np.ndarray]
+
+
 def window_labels(frames: Sequence[np.ndarray], conf: LabelConf,
-                  orb: cv2.ORB | None = None) -> LabelSet:
+                  orb: cv2.ORB | None = None, reproject: Reprojector | None = None) -> LabelSet:
     """Labels of the candidates of ``frames[0]`` tracked through ``frames[1:]``.
 
     Args:
         frames: ``L + 1`` consecutive ``(H, W)`` uint8 frames.
+        reproject: ``(j, (N, 2) px in frames[0]) -> (N, 2) px in frames[j]`` from ground
+            truth, or None (no reprojection check).
     """
     if len(frames) != conf.horizon + 1:
         raise DatasetError(f"window_labels needs {conf.horizon + 1} frames, got {len(frames)}")
@@ -98,7 +108,8 @@ def window_labels(frames: Sequence[np.ndarray], conf: LabelConf,
     alive = np.ones(len(p0), bool)
     censored = np.zeros(len(p0), bool)
     p = p0.copy()
-    for a, b in zip(frames[:-1], frames[1:], strict=True):
+    for j in range(1, len(frames)):
+        a, b = frames[j - 1], frames[j]
         idx = np.flatnonzero(alive)  # only live tracks are followed further
         if idx.size == 0:
             break
@@ -106,6 +117,8 @@ def window_labels(frames: Sequence[np.ndarray], conf: LabelConf,
         r, ok_b = track(b, a, q)
         fb = np.linalg.norm(r - p[idx], axis=1)
         ok = ok_f & ok_b & (fb < conf.fb_max_px)
+        if reproject is not None:
+            ok &= np.linalg.norm(q - reproject(j, p0[idx]), axis=1) < conf.reproj_max_px
         outside = np.any((q < lo) | (q > hi), axis=1)
         censored[idx[outside]] = True  # left the view: neither survival nor failure
         alive[idx[~ok | outside]] = False
@@ -116,13 +129,17 @@ def window_labels(frames: Sequence[np.ndarray], conf: LabelConf,
 
 
 def sequence_labels(read: Callable[[int], np.ndarray], n_frames: int, conf: LabelConf,
-                    *, max_windows: int | None = None) -> LabelSet:
+                    *, max_windows: int | None = None,
+                    mapper: Callable[[int, int, np.ndarray], np.ndarray] | None = None
+                    ) -> LabelSet:
     """Labels over one sequence: a window of ``L + 1`` frames every ``stride`` frames.
 
     Args:
         read: ``index -> (H, W) uint8`` frame reader.
         n_frames: frames in the sequence.
         max_windows: evenly spaced subset of at most this many windows (None: all).
+        mapper: ``(i, j, (N, 2) px of frame i) -> (N, 2) px of frame j`` from ground
+            truth (:class:`~methods.ours.groundtruth.GroundReprojector`), or None.
     """
     starts = np.arange(0, n_frames - conf.horizon, conf.stride)
     if max_windows is not None and len(starts) > max_windows:
@@ -134,7 +151,9 @@ def sequence_labels(read: Callable[[int], np.ndarray], n_frames: int, conf: Labe
     for s in starts:
         idx = range(int(s), int(s) + conf.horizon + 1)
         cache = {i: cache[i] if i in cache else read(i) for i in idx}  # reuse overlaps
-        parts.append(window_labels([cache[i] for i in idx], conf, orb))
+        rep = None if mapper is None else \
+            (lambda j, pts, s0=int(s): mapper(s0, s0 + j, pts))
+        parts.append(window_labels([cache[i] for i in idx], conf, orb, rep))
     if not parts:
         return LabelSet(np.zeros((0, 32, 32), np.uint8), np.zeros(0, np.uint8), 0,
                         np.zeros((0, 2), np.float32))

@@ -37,12 +37,14 @@ class Source:
     read: Callable[[int], np.ndarray]
     n_frames: int
     fingerprint: str  # changes when the sequence does (label cache key)
-    kind: str  # "suite" | "log" | "euroc" | "render"
+    kind: str  # "suite" | "log" | "euroc"
+    mapper: Callable[[int, int, np.ndarray], np.ndarray] | None = None  # ground truth
 
 
 def log_source(path: Path, kind: str) -> Source:
     """A v1 log as a source; refuses logs of the evaluation split."""
     from bench.logio import open_log
+    from methods.ours.groundtruth import GroundReprojector
 
     flight = open_log(path)
     split = str(flight.meta.get("split", "")).lower()
@@ -51,7 +53,8 @@ def log_source(path: Path, kind: str) -> Source:
     fp = json.dumps([str(Path(path).resolve()), flight.meta.get("provenance"),
                      int(flight.frame_t_ns[0]), int(flight.frame_t_ns[-1]), len(flight)],
                     sort_keys=True, default=str)
-    return Source(flight.name, flight.read_image, len(flight), fp, kind)
+    return Source(flight.name, flight.read_image, len(flight), fp, kind,
+                  GroundReprojector(flight).map)
 
 
 def euroc_source(path: Path) -> Source:
@@ -81,7 +84,8 @@ def cached_labels(src: Source, conf: LabelConf, cache: Path | None,
     if f is not None and f.is_file():
         z = np.load(f)
         return LabelSet(z["patches"], z["labels"], int(z["censored"]), z["points_px"])
-    ls = sequence_labels(src.read, src.n_frames, conf, max_windows=max_windows)
+    ls = sequence_labels(src.read, src.n_frames, conf, max_windows=max_windows,
+                         mapper=src.mapper)
     if f is not None:
         f.parent.mkdir(parents=True, exist_ok=True)
         tmp = f.with_suffix(".tmp.npz")
@@ -122,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="label windows (of L+1 frames) per sequence, evenly spaced")
     p.add_argument("--fb-max-px", type=float, default=LabelConf.fb_max_px,
                    help="forward-backward error bound per LK step")
+    p.add_argument("--reproj-max-px", type=float, default=LabelConf.reproj_max_px,
+                   help="ground-truth reprojection bound (logs with ground truth)")
     p.add_argument("--horizon", type=int, default=LabelConf.horizon, help="L, frames")
     p.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="label cache folder")
     p.add_argument("--no-cache", action="store_true", help="rebuild labels, cache nothing")
@@ -135,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.epochs < 1 or args.batch < 1 or not 0 < args.val_frac < 1:
         raise DatasetError("--epochs and --batch must be >= 1 and --val-frac in (0, 1)")
-    conf = LabelConf(horizon=args.horizon, fb_max_px=args.fb_max_px)
+    conf = LabelConf(horizon=args.horizon, fb_max_px=args.fb_max_px,
+                     reproj_max_px=args.reproj_max_px)
     sources = collect_sources(args)
     cache = None if args.no_cache else args.cache
     t0 = time.perf_counter()
