@@ -67,7 +67,8 @@ class MatFile:
             keys = list(node.keys()) if hasattr(node, "keys") else []
             if part not in keys:
                 where = ".".join(done) or "the file"
-                has = ", ".join(k for k in keys if not k.startswith(("_", "#"))) or "nothing"
+                has = ", ".join(sorted(k for k in keys if not k.startswith(("_", "#")))) \
+                    or "nothing"
                 raise LogError(f"{self.path}: no variable '{dotted}' ({where} has: {has})")
             node = node[part]
             done.append(part)
@@ -97,6 +98,8 @@ def read_signal(mat: MatFile, spec: dict, what: str) -> tuple[np.ndarray, np.nda
     if not isinstance(spec, dict) or "var" not in spec:
         raise LogError(f"mapping: {what} needs 'var: <variable name>'")
     name, value = spec["var"], mat.get(spec["var"])
+    if isinstance(value, np.ndarray) and value.size == 0:
+        raise LogError(f"{mat.path}: variable '{name}' ({what}) is empty")
     layout = spec.get("layout", "auto")
     if isinstance(value, dict):
         sig = value.get("signals")
