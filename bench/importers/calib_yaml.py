@@ -4,7 +4,8 @@
   ``distortion_model: radtan`` with ``distortion_coeffs [k1, k2, p1, p2]``,
   ``resolution [w, h]`` and ``T_cam_imu`` (4x4, IMU -> camera). The body frame is the
   IMU frame, so ``R_body_camera = R_cam_imu^T``.
-* OpenCV FileStorage (``%YAML:1.0``, ``!!opencv-matrix``), read with ``cv2.FileStorage``:
+* OpenCV FileStorage (``%YAML:1.0`` or ``%YAML 1.2`` with ``!!opencv-matrix``), read with
+  ``cv2.FileStorage``:
   ``camera_matrix`` (or ``K``/``cameraMatrix``), ``distortion_coefficients`` (or
   ``dist_coeffs``/``distCoeffs``/``D``), ``image_width``/``image_height``; optional
   ``R_body_camera`` (3x3) and ``t_body_camera_m`` (3x1).
@@ -75,7 +76,7 @@ def read_camera_yaml(path: str | Path, *, camera: str = "cam0",
     if not p.is_file():
         raise LogError(f"{p}: calibration file not found")
     text = p.read_text(errors="replace")
-    if text.lstrip().startswith("%YAML:1."):
+    if text.lstrip().startswith("%YAML:") or "!!opencv-matrix" in text:
         return _read_opencv(p, R_body_camera)
     try:
         data = yaml.safe_load(text)
