@@ -20,7 +20,7 @@ from bench import geometry
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Measurement, merge_conf
 from bench.fusion import models
-from bench.fusion.eskf import ErrorStateEKF, ImuNoise, quat_to_R
+from bench.fusion.eskf import ErrorStateEKF, ImuNoise, quat_to_R, quat_to_R_batch
 from bench.logio import FlightLog
 from bench.metrics import resample
 from bench.trajectory import Trajectory
@@ -182,7 +182,7 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
     t_cur = 0.0
     u = imu_rows[0]  # held backwards if the IMU starts after the first frame
     jn = 1 if imu_s[0] <= 0.0 else 0
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for t_ev, kind, k in events:
         # zero-order hold: the sample in force, then each sample up to t_ev, for its span
         je = int(np.searchsorted(imu_s, t_ev, side="right"))
@@ -233,6 +233,7 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
                 st["n_cam_rejected"] += 1
         p_out[k], v_out[k], q_out[k], P_out[k] = ekf.p, ekf.v, ekf.q, ekf.P
     total = time.perf_counter() - start
+    st["loop_cpu_s"] = time.process_time() - cpu_start  # incl. geometry; robust to load
     st["nis_cam_mean"] = st.pop("nis_cam_sum") / max(st["n_cam_updates"], 1)
     n_cam = st["n_cam_updates"] + st["n_cam_rejected"]
     st["sigma_cam_mean_mps"] = st.pop("sigma_cam_sum") / max(n_cam, 1)
@@ -275,3 +276,23 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
         st["n_cam_invalid"] += 1
         return None, None
     return z, sigma
+
+
+def groundtruth_measurements(log: FlightLog, *, sigma_mps: float = 0.05,
+                             seed: int = 0) -> list[Measurement]:
+    """An oracle front-end: ground-truth planar camera velocity plus N(0, sigma_mps).
+
+    ``v_camera_mps = (R_camera_body R_world_body^T v_world)[:2]`` at every frame but the
+    first, from the log's ground truth (lever arm ignored). Feeding it to
+    :func:`run_backend` with ``sigma_cam_mps = sigma_mps`` checks the fusion alone.
+    """
+    gt, ok = resample(log.groundtruth, log.frame_t_ns, max_gap_s=None)
+    if not ok.all() or gt.v_world_mps is None:
+        raise BenchError(f"{log.name}: ground truth does not cover every frame")
+    R_cb = np.asarray(log.calib.camera.R_body_camera).T
+    R_wb = quat_to_R_batch(gt.q_world_body)
+    v_cam = np.einsum("ij,nkj,nk->ni", R_cb, R_wb, gt.v_world_mps)[:, :2]
+    v_cam = v_cam + np.random.default_rng(seed).normal(0.0, sigma_mps, v_cam.shape)
+    return [Measurement.invalid(int(log.frame_t_ns[0]))] + [
+        Measurement(t_ns=int(t), valid=True, v_camera_mps=v)
+        for t, v in zip(log.frame_t_ns[1:], v_cam[1:], strict=True)]

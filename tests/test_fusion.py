@@ -318,3 +318,23 @@ def test_backend_uses_sigma_px_and_rejects_bad_input(tmp_path):
     ms3[4] = Measurement.invalid(ms[4].t_ns)
     c = run_backend(log, ms3)
     assert c.stats["n_cam_invalid"] == 1 and np.isnan(c.v_camera_mps[4]).all()
+
+
+@pytest.mark.slow
+def test_default_suite_groundtruth_velocity_plus_noise():
+    """The fusion alone on the generated default suite (skipped until it is generated)."""
+    from bench.backend import groundtruth_measurements
+    from bench.errors import DatasetError
+    from bench.suites import suite_logs
+
+    try:
+        paths = suite_logs("default", generate=False)
+    except DatasetError as exc:
+        pytest.skip(str(exc))
+    for path in paths:
+        log = open_log(path)
+        res = run_backend(log, groundtruth_measurements(log, sigma_mps=0.05, seed=0),
+                          {"sigma_cam_mps": 0.05})
+        m = evaluate(res, log.groundtruth)
+        assert m["pos_rmse_m"] < 0.15, (log.name, m["pos_rmse_m"])
+        assert m["nees_frac_in_95"] > 0.7 and m["nees_mean"] < 2 * 9, (log.name, m)

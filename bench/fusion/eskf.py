@@ -209,7 +209,7 @@ class ErrorStateEKF:
         q_seq = quat_mul_batch(np.broadcast_to(self.q, cum.shape), cum)
         q_seq /= np.linalg.norm(q_seq, axis=1, keepdims=True)
         R_seq = quat_to_R_batch(np.concatenate([self.q[None], q_seq[:-1]]))  # at step starts
-        a_w = np.einsum("nij,nj->ni", R_seq, a_b) + self.g
+        a_w = (R_seq @ a_b[:, :, None])[:, :, 0] + self.g
         dv = a_w * dt
         v_seq = self.v + np.cumsum(dv, axis=0)
         v_start = np.concatenate([self.v[None], v_seq[:-1]])
@@ -224,12 +224,18 @@ class ErrorStateEKF:
         F[:, TH_, TH_] = np.swapaxes(quat_to_R_batch(dq), 1, 2)
         F[:, 6, 9] = F[:, 7, 10] = F[:, 8, 11] = -dt_s
         Qd = self._q_rate[None] * dt  # (m, 15) diagonal of Q per step (Sola eq. 271)
-        P = self.P
-        d = self._diag
-        for i in range(m):
-            P = F[i] @ P @ F[i].T
-            P[d] += Qd[i]
-        self.P = P
+        # P_m = Phi P Phi^T + sum_k S_k Q_k S_k^T with S_k = F[m-1] ... F[k+1], Phi = S_{-1}:
+        # suffix products by a prefix scan over the reversed stack (log2(m) batched matmuls)
+        C = F[::-1].copy()  # C[j] = F[m-1] @ ... @ F[m-1-j] after the scan
+        shift = 1
+        while shift < m:
+            C[shift:] = C[:-shift] @ C[shift:]
+            shift *= 2
+        Phi = C[-1]
+        S = np.concatenate([C[m - 2::-1], np.eye(15)[None]]) if m > 1 else np.eye(15)[None]
+        A = (S * np.sqrt(Qd)[:, None, :]).transpose(1, 0, 2).reshape(15, 15 * m)
+        P = Phi @ self.P @ Phi.T + A @ A.T  # sum_k (S_k Q_k^1/2)(S_k Q_k^1/2)^T
+        self.P = 0.5 * (P + P.T)
         acc = quat_mul(self.acc_q, cum[-1])
         self.acc_q = acc / math.sqrt(acc @ acc)
         self.acc_w_dt = self.acc_w_dt + w_dt.sum(axis=0)
