@@ -91,7 +91,8 @@ def benchmark_with_reference(benchmark: Any, target: Callable[..., Any], *,
     """
     ref = reference or _default_reference()
     ref_s: list[float] = []
-    clock = time.perf_counter
+    # The same clock as pytest-benchmark's (--benchmark-timer), so the ratio is unitless.
+    clock = getattr(benchmark, "_timer", None) or time.perf_counter
 
     def setup() -> tuple[tuple, dict] | None:
         t0 = clock()
@@ -132,6 +133,7 @@ class BenchStat:
     ref_median_s: float
     ref_source: str  # "interleaved" | "reference benchmark"
     extra_info: dict[str, Any] = field(default_factory=dict)
+    timer: str | None = None  # pytest-benchmark's --benchmark-timer
 
     @property
     def norm(self) -> float:
@@ -176,7 +178,7 @@ def load_run(path: str | Path) -> Run:
     data = _read_json(path, "benchmark JSON")
     if not isinstance(data, dict) or not isinstance(data.get("benchmarks"), list):
         raise PerfError(f"{path}: not a pytest-benchmark JSON (no 'benchmarks' list)")
-    raw: list[tuple[str, dict[str, Any], dict[str, Any], str | None]] = []
+    raw: list[tuple[str, dict[str, Any], dict[str, Any], str | None, str | None]] = []
     for i, b in enumerate(data["benchmarks"]):
         try:
             name = str(b.get("fullname") or b["name"])
@@ -185,13 +187,15 @@ def load_run(path: str | Path) -> Run:
         except (KeyError, TypeError, ValueError, AttributeError):
             raise PerfError(f"{path}: benchmark #{i} lacks name or stats "
                             "(median, iqr, rounds)") from None
-        raw.append((bench_key(name), st, dict(b.get("extra_info") or {}), b.get("group")))
-    refs = [st["median"] for _, st, ex, _ in raw if ex.get(IS_REF_KEY)]
-    ids = {ex.get(REF_ID_KEY) for _, _, ex, _ in raw if ex.get(REF_ID_KEY)}
+        timer = (b.get("options") or {}).get("timer")
+        raw.append((bench_key(name), st, dict(b.get("extra_info") or {}), b.get("group"),
+                    str(timer) if timer else None))
+    refs = [st["median"] for _, st, ex, _, _ in raw if ex.get(IS_REF_KEY)]
+    ids = {ex.get(REF_ID_KEY) for _, _, ex, _, _ in raw if ex.get(REF_ID_KEY)}
     if len(ids) > 1:
         raise PerfError(f"{path}: benchmarks use different reference ops: {sorted(ids)}")
     stats: dict[str, BenchStat] = {}
-    for key, st, ex, group in raw:
+    for key, st, ex, group, timer in raw:
         if ex.get(REF_MEDIAN_KEY):
             ref, source = float(ex[REF_MEDIAN_KEY]), "interleaved"
         elif refs:
@@ -202,7 +206,7 @@ def load_run(path: str | Path) -> Run:
         if not (st["median"] > 0 and ref > 0):
             raise PerfError(f"{path}: {key} has a non-positive median time")
         stats[key] = BenchStat(key, group, st["median"], st["iqr"], int(st["rounds"]), ref,
-                               source, ex)
+                               source, ex, timer)
     return Run(path, dict(data.get("machine_info") or {}), dict(data.get("commit_info") or {}),
                data.get("datetime"), stats, ids.pop() if ids else None)
 
@@ -219,6 +223,7 @@ class Combined:
     iqr_s: float
     ref_median_s: float
     extra_info: dict[str, Any]
+    timer: str | None
 
 
 def combine(runs: Sequence[Run]) -> dict[str, Combined]:
@@ -240,7 +245,8 @@ def combine(runs: Sequence[Run]) -> dict[str, Combined]:
             key, sts[0].group, float(np.median([s.norm for s in sts])),
             tuple(s.norm for s in sts), float(np.median([s.median_s for s in sts])),
             float(np.median([s.iqr_s for s in sts])),
-            float(np.median([s.ref_median_s for s in sts])), sts[-1].extra_info)
+            float(np.median([s.ref_median_s for s in sts])), sts[-1].extra_info,
+            sts[-1].timer)
     return out
 
 
@@ -259,7 +265,8 @@ def make_baseline(runs: Sequence[Run]) -> dict[str, Any]:
         "benchmarks": {
             c.key: {"group": c.group, "norm": c.norm, "norm_runs": list(c.norms),
                     "median_ms": c.median_s * 1e3, "iqr_ms": c.iqr_s * 1e3,
-                    "ref_median_ms": c.ref_median_s * 1e3, "extra_info": c.extra_info}
+                    "ref_median_ms": c.ref_median_s * 1e3, "timer": c.timer,
+                    "extra_info": c.extra_info}
             for c in merged.values()},
     }
 
@@ -329,11 +336,10 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
             rows.append(Row(c.key, c.group, "new", **common, note="not in baseline"))
             continue
         change = c.norm / float(b["norm"])
-        t_run = c.extra_info.get("threads")
-        t_base = (b.get("extra_info") or {}).get("threads")
-        if t_run is not None and t_base is not None and t_run != t_base:
-            rows.append(Row(c.key, c.group, "not compared", **common, base_norm=b["norm"],
-                            change=change, note=f"threads {t_run} vs baseline {t_base}"))
+        why = _incomparable(c, b)
+        if why:
+            rows.append(Row(c.key, c.group, "not compared", **common,
+                            base_norm=float(b["norm"]), change=change, note=why))
             continue
         status = ("REGRESSION" if change > threshold
                   else "faster" if change < 1.0 / threshold else "ok")
@@ -344,6 +350,16 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
             rows.append(Row(key, b.get("group"), "missing", base_norm=float(b["norm"]),
                             note="in baseline, not in this run"))
     return rows
+
+
+def _incomparable(c: Combined, b: dict[str, Any]) -> str:
+    """Why a run's benchmark cannot be compared with its baseline entry ('' if it can)."""
+    t_run, t_base = c.extra_info.get("threads"), (b.get("extra_info") or {}).get("threads")
+    if t_run is not None and t_base is not None and t_run != t_base:
+        return f"threads {t_run} vs baseline {t_base}"
+    if c.timer and b.get("timer") and c.timer != b["timer"]:
+        return f"timer {c.timer} vs baseline {b['timer']}"
+    return ""
 
 
 def regressions(rows: Sequence[Row]) -> list[Row]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from bench.logio import open_log
 
 
@@ -21,3 +23,20 @@ def test_log_decode_frame(benchmark, perf, tiny_log_640) -> None:
     benchmark.group = "io:logio"
     perf.run(benchmark, log.read_image, "cnn", args_fn=lambda: (5,), resolution="640x400",
              backend="opencv")
+
+
+def test_synth_flight(benchmark, perf, tmp_path) -> None:
+    """``generate_log`` of a 0.3 s line2d flight over 'gravel': scene set-up, 4 rendered
+    640x400 frames (blur, noise, AE), sensors and writing the log."""
+    generate = pytest.importorskip("bench.synth.generate")
+    motion = pytest.importorskip("bench.synth.motion")
+    spec = generate.FlightSpec(name="perf", motion=motion.MotionParams(
+        kind="line2d", speed_mps=0.5, duration_s=0.3, hover_s=0.1, ramp_s=0.1))
+    paths = (tmp_path / f"log{k}" for k in range(10_000))
+    benchmark.group = "io:synth"
+    out = perf.run(benchmark, generate.generate_log, "synth", args_fn=lambda: (spec, next(paths)),
+                   scene=spec.scene, resolution=f"{spec.camera.width}x{spec.camera.height}",
+                   backend="opencv+numpy")
+    n = len(open_log(out))
+    benchmark.extra_info["n_frames"] = n
+    assert n >= 2
