@@ -39,10 +39,16 @@ def wobble():
     return calib, t_cam_ns, frames, t_mid, w_body, t_ref_ns, R
 
 
+@pytest.fixture(scope="module")
+def flow(wobble):
+    """Rotation rates the camera sees over the wobble frames (computed once)."""
+    calib, t_cam, frames = wobble[:3]
+    return timeoffset.flow_rates(iter(frames), t_cam, calib)
+
+
 @pytest.mark.parametrize("offset_ms", [-37.0, 0.0, 23.4])
-def test_recovers_injected_gyro_offset(wobble, offset_ms):
+def test_recovers_injected_gyro_offset(wobble, flow, offset_ms):
     calib, t_cam, frames, t_mid, w_body, _, _ = wobble
-    flow = timeoffset.flow_rates(iter(frames), t_cam, calib)
     t_late = t_mid + int(offset_ms * 1e6)  # gyro stamped late by offset_ms
     est = timeoffset.estimate_offset(flow, t_late, w_body @ R_BODY_CAMERA_THESIS,
                                      max_offset_s=0.1)
@@ -51,27 +57,37 @@ def test_recovers_injected_gyro_offset(wobble, offset_ms):
     assert err_ms < 1.0, f"estimated {est.offset_ns / 1e6:.2f} ms, true {offset_ms} ms"
 
 
-def test_recovers_injected_mocap_offset(wobble):
+def test_recovers_injected_mocap_offset(wobble, flow):
     calib, t_cam, frames, _, _, t_ref, R = wobble
-    flow = timeoffset.flow_rates(iter(frames), t_cam, calib)
     q = R.as_quat()[:, [3, 0, 1, 2]]
     t_m, w_m = timeoffset.mocap_body_rates(t_ref + 15_000_000, q)
     est = timeoffset.estimate_offset(flow, t_m, w_m @ R_BODY_CAMERA_THESIS, max_offset_s=0.1)
     assert abs(est.offset_ns / 1e6 - 15.0) < 1.0
 
 
-def test_refuses_without_rotation(wobble):
+def test_refuses_without_rotation(wobble, flow):
     calib, t_cam, frames, t_mid, w_body, _, _ = wobble
-    flow = timeoffset.flow_rates(iter(frames), t_cam, calib)
     rng = np.random.default_rng(0)
     with pytest.raises(LogError, match="correlate only|edge"):
         timeoffset.estimate_offset(flow, t_mid, rng.standard_normal(w_body.shape) * 1e-3,
                                    max_offset_s=0.1)
 
 
-def test_edge_of_search_is_refused(wobble):
+def test_edge_of_search_is_refused(wobble, flow):
     calib, t_cam, frames, t_mid, w_body, _, _ = wobble
-    flow = timeoffset.flow_rates(iter(frames), t_cam, calib)
     with pytest.raises(LogError, match="edge|beyond"):
         timeoffset.estimate_offset(flow, t_mid + 300_000_000, w_body @ R_BODY_CAMERA_THESIS,
                                    max_offset_s=0.1)
+
+
+def test_noisy_biased_gyro(wobble, flow):
+    """ADIS16448-class white noise (1.7e-4 rad/s/sqrt(Hz) at 500 Hz) plus a constant bias."""
+    calib, t_cam, frames, t_mid, w_body, _, _ = wobble
+    rng = np.random.default_rng(7)
+    noisy = w_body + rng.standard_normal(w_body.shape) * 1.6968e-4 / np.sqrt(2e-3) \
+        + np.array([0.01, -0.02, 0.005])
+    est = timeoffset.estimate_offset(flow, t_mid + 12_000_000, noisy @ R_BODY_CAMERA_THESIS,
+                                     max_offset_s=0.1)
+    print(f"noisy gyro: estimated {est.offset_ns / 1e6:.3f} ms, true 12 ms, "
+          f"corr {est.peak_corr:.3f}")
+    assert abs(est.offset_ns / 1e6 - 12.0) < 1.0
