@@ -26,7 +26,15 @@ from bench.estimator import Frame, ImuBatch
 from bench.logio import FlightLog, open_log
 from bench.registry import MethodInfo
 from bench.results import ResultStore, log_fingerprint, stable_hash
-from bench.runner import RunOptions, RunSummary, _describe, _log_record, code_version, method_conf
+from bench.runner import (
+    RunOptions,
+    RunSummary,
+    _describe,
+    _log_record,
+    code_version,
+    method_conf,
+    safe_identity,
+)
 
 #: Refuse to pre-decode more than this many bytes of frames.
 MAX_DECODED_BYTES = 2 * 1024**3
@@ -167,7 +175,7 @@ def run_realtime(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides:
                 for k in range(min(opts.warmup_frames, n)):
                     est.process(_frame_since(log, images, k, k - 1 if k else None))
                 est.reset(cam)
-                rec["method"]["identity"] = est.identity()
+                rec["method"]["identity"] = safe_identity(est)
                 stats = replay(log, images, est, rate)
                 est.close()
             except Exception as exc:

@@ -79,9 +79,15 @@ def code_version(info: MethodInfo) -> dict[str, str]:
 
 
 def method_conf(info: MethodInfo, overrides: Overrides) -> dict[str, Any]:
-    """Effective parameters of a method (validated by instantiating it once)."""
+    """Effective parameters of a method, type-checked against its defaults.
+
+    Only the parameters are checked here (a user mistake aborts the run); constructing
+    the estimator (weights, sessions) happens per log, where a failure is recorded.
+    """
+    from bench.estimator import merge_conf
+
     cls = info.load()
-    return dict(cls(overrides.get(info.name)).conf)
+    return dict(merge_conf(cls.default_conf, overrides.get(info.name), owner=info.name))
 
 
 def fusion_conf(overrides: Overrides) -> dict[str, Any]:
@@ -235,8 +241,7 @@ def run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Override
                 _log_pass(log, n_frames, jobs, opts, trial)
             for job in jobs:
                 res = base(job.info, trial, logrec)
-                identity = job.est.identity() if job.est is not None else {}
-                res["method"]["identity"] = identity
+                res["method"]["identity"] = safe_identity(job.est)
                 if job.error is not None:
                     emit(job.key, {**res, "status": "failed", "error": job.error})
                     continue
@@ -295,6 +300,16 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
                 continue
             job.measurements.append(m)
             job.times_ns.append(t1 - t0)
+
+
+def safe_identity(est: VelocityEstimator | None) -> dict[str, Any]:
+    """``est.identity()``, or the error it raised (a broken plug-in must not stop the run)."""
+    if est is None:
+        return {}
+    try:
+        return dict(est.identity())
+    except Exception as exc:
+        return {"identity_error": _describe(exc, "identity")}
 
 
 def _describe(exc: BaseException, where: str) -> str:
