@@ -124,3 +124,19 @@ def test_estimated_imu_offset_is_applied(tmp_path, capsys):
     assert meta["offset_estimates"]["imu"]["peak_corr"] > 0.8
     # Applied: the first IMU sample (true time -0.999 s) is back on the camera clock.
     assert abs(open_log(dst).imu.t_ns[0] - (10_000_000_000 - 999_000_000)) < 1_000_000
+
+
+def test_existing_destination_is_protected(tmp_path, capsys):
+    bag = write_bag(tmp_path / "b.bag", "ros1", n=4)
+    dst = tmp_path / "log"
+    args = ["import", "ros1", str(bag), str(dst), "--no-progress"]
+    assert main(args) == 0
+    assert main(args) == 1
+    assert "log exists (use --force to replace it)" in capsys.readouterr().err
+    assert main([*args, "--force"]) == 0
+    other = tmp_path / "papers"
+    other.mkdir()
+    (other / "thesis.pdf").write_bytes(b"%PDF")
+    assert main(["import", "ros1", str(bag), str(other), "--force", "--no-progress"]) == 1
+    assert "exists and is not a log; refusing" in capsys.readouterr().err
+    assert (other / "thesis.pdf").is_file()

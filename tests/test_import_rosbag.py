@@ -52,9 +52,9 @@ def _encode(img: np.ndarray, encoding: str) -> tuple[np.ndarray, int]:
 
 def write_bag(path: Path, kind: str, *, n: int = 10, encoding: str = "mono8",
               compressed: str | None = None, mocap: str = "pose", camera_info: bool = True,
-              dup_frame: bool = False, range_bad: int = 0) -> Path:
+              dup_frame: bool = False, range_bad: int = 0, zero_stamps: bool = False) -> Path:
     """A bag of ``kind`` ros1 / sqlite3 / mcap: camera 30 Hz, IMU 200 Hz, range 40 Hz, mocap
-    100 Hz. Header stamps are the true times; record times lag them by 3 ms."""
+    100 Hz. Header stamps are the true times (or 0); record times lag them by 3 ms."""
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -64,6 +64,7 @@ def write_bag(path: Path, kind: str, *, n: int = 10, encoding: str = "mono8",
     ros1 = kind == "ros1"
 
     def header(t: int, frame: str = "base"):
+        t = 0 if zero_stamps else t
         stamp = T["builtin_interfaces/msg/Time"](sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
         return (T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame) if ros1
                 else T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame))
@@ -241,3 +242,11 @@ def test_corrupt_bag_and_bad_image(tmp_path):
     with pytest.raises(LogError, match=r"/cam/image message 0: unsupported image encoding"):
         convert(read_rosbag(bag), tmp_path / "out", QUIET)
     assert not (tmp_path / "out").exists()
+
+
+def test_zero_header_stamps_point_to_receive_times(tmp_path):
+    bag = _bag(tmp_path, "mcap", zero_stamps=True)
+    with pytest.raises(LogError, match=r"/cam/image has zero header stamps; use --stamps receive"):
+        read_rosbag(bag)
+    convert(read_rosbag(bag, stamps="receive"), tmp_path / "out", QUIET)
+    assert len(open_log(tmp_path / "out")) == 10

@@ -49,6 +49,7 @@ def add_parser(sub) -> None:
                    "(repeatable)")
     g.add_argument("--max-offset-s", type=float, default=0.2, help="offset search half-width")
     g.add_argument("--max-frames", type=int, help="keep only the first N frames")
+    g.add_argument("--force", action="store_true", help="replace an existing log at DST")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -144,7 +145,7 @@ def run(args) -> int:
     opts = ConvertOptions(imu_offset_s=args.imu_offset_s, mocap_offset_s=args.mocap_offset_s,
                           estimate_offset=tuple(dict.fromkeys(args.estimate_offset)),
                           max_offset_s=args.max_offset_s, max_frames=args.max_frames,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, overwrite=args.force)
     rep = convert(src, args.dst, opts)
     from bench.logio import open_log
 

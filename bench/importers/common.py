@@ -131,6 +131,7 @@ class ConvertOptions:
         max_offset_s: half-width of the offset search.
         max_frames: keep at most this many frames (after cleaning), None for all.
         progress: show a tqdm bar (only on a terminal).
+        overwrite: replace an existing log at the destination (never a non-log folder).
     """
 
     imu_offset_s: float = 0.0
@@ -139,6 +140,7 @@ class ConvertOptions:
     max_offset_s: float = 0.2
     max_frames: int | None = None
     progress: bool = True
+    overwrite: bool = False
 
 
 # --------------------------------------------------------------------------- images
@@ -237,8 +239,16 @@ def convert(src: Source, dst: str | Path, options: ConvertOptions = ConvertOptio
     Raises:
         LogError: a stream is empty, nothing overlaps, or an image does not fit the calib.
     """
-    from bench.logio import open_log
+    from bench.logio import FORMAT_NAME, open_log
 
+    dst = Path(dst)
+    if dst.exists():
+        meta = dst / "meta.json"
+        is_log = meta.is_file() and FORMAT_NAME in meta.read_text(errors="replace")
+        if not is_log:
+            raise LogError(f"{dst}: exists and is not a log; refusing to overwrite it")
+        if not options.overwrite:
+            raise LogError(f"{dst}: log exists (use --force to replace it)")
     rep = src.report
     keep = clean_frame_stamps(src.frame_t_ns, "camera", rep)
     imu = clean_table(src.imu, "imu", rep)
@@ -348,7 +358,9 @@ def _write(src: Source, dst: str | Path, keep: np.ndarray, meta: dict[str, Any],
             bar.update(1)
         bar.close()
         if n_seen != len(t):
-            raise LogError(f"{src.name}: {len(t)} camera stamps but {n_seen} images")
+            more = "more than " if n_seen > len(t) else ""
+            raise LogError(f"{src.name}: {len(t)} camera stamps but {more}{min(n_seen, len(t))}"
+                           f" images")
         # The report is final only now (the writer copied meta at construction).
         w.meta["import"] = src.report.to_dict()
         w.close(imu=(imu.t_ns, imu.values), range_=(rng.t_ns, rng.values.reshape(-1, 1)),

@@ -225,6 +225,11 @@ def _scan(path: Path, reader, cons: dict[str, Any], stamps: str, rep: ImportRepo
             cols[stream].append((r if ok else np.nan,))
         elif stream == "mocap":
             cols[stream].append(_pose(msg, con.msgtype))
+    if stamps == "header":
+        for s, ts in times.items():
+            if ts and s != "camera_info" and not any(ts):
+                raise LogError(f"{path}: {cons[s][0].topic} has zero header stamps; "
+                               "use --stamps receive")
     t_frames = np.asarray(times["image"], np.int64)
 
     def table(s: str, n: int) -> Table:
