@@ -101,6 +101,7 @@ def test_euroc_round_trip_state_groundtruth(tmp_path):
     assert len(log.range.t_ns) == 0
     assert any("no range sensor" in n for n in rep.notes)
     assert log.meta["import"]["notes"] == rep.notes
+    assert log.name == "MH_tiny"
 
 
 def test_euroc_vicon_applies_marker_offset(tmp_path):

@@ -47,6 +47,14 @@ def test_real_export():
     assert take.header["Format Version"] == "1.21"
 
 
+def test_motive_2x_header_labels(tmp_path):
+    t = rows()
+    set_meta(t, "Format Version", "1.23")
+    t[2][1], t[3][1], t[4][1], t[6][1] = "Type", "Name", "ID", "Time (Seconds)"
+    take = read_motive_csv(write(tmp_path / "v123.csv", t))
+    np.testing.assert_allclose(take.table.values, read_motive_csv(REAL).table.values)
+
+
 def test_t0_and_alignment_parameters():
     take = read_motive_csv(REAL, t0_ns=5_000_000_000, R_world_mocap=np.eye(3))
     assert take.table.t_ns[0] == 5_000_000_000

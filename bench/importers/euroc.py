@@ -161,7 +161,8 @@ def read_euroc(src: str | Path, *, gt: str = "auto", camera: str = "cam0",
                 raise LogError(f"{f}: corrupt or unreadable image")
             yield img
 
-    return Source(name=name or Path(src).resolve().name, calib=calib, frame_t_ns=t_frames,
+    default_name = (root.parent if root.name == "mav0" else root).resolve().name
+    return Source(name=name or default_name, calib=calib, frame_t_ns=t_frames,
                   images=images, imu=imu, range_=Table.empty(1), groundtruth=groundtruth,
                   meta={"platform": "euroc-mav",
                         "provenance": {"importer": "bench.importers.euroc",
