@@ -260,8 +260,10 @@ def convert(src: Source, dst: str | Path, options: ConvertOptions = ConvertOptio
         raise LogError(f"{src.name}: fewer than 2 ground-truth poses")
     imu = _apply_offset(imu, "imu", options.imu_offset_s, rep)
     gt = _apply_offset(gt, "mocap", options.mocap_offset_s, rep)
-    for stream in options.estimate_offset:
-        imu, gt = _estimate(src, keep, imu, gt, stream, options, rep)
+    if options.estimate_offset:
+        flow = _flow(src, keep, options.progress)  # one pass over the images for all streams
+        for stream in options.estimate_offset:
+            imu, gt = _estimate(src, flow, imu, gt, stream, options, rep)
 
     t = np.asarray(src.frame_t_ns, np.int64)
     inside = (t >= gt.t_ns[0]) & (t <= gt.t_ns[-1])
@@ -297,16 +299,21 @@ def _apply_offset(table: Table, name: str, offset_s: float, rep: ImportReport) -
     return shift(table, off)
 
 
-def _estimate(src: Source, keep: np.ndarray, imu: Table, gt: Table, stream: str,
+def _flow(src: Source, keep: np.ndarray, progress: bool):
+    from bench.importers import timeoffset
+
+    t = np.asarray(src.frame_t_ns, np.int64)
+    images = (img for img, k in zip(src.images(), keep, strict=False) if k)
+    return timeoffset.flow_rates(
+        (to_gray8(im, what="camera frame for offset estimation") for im in images),
+        t[keep], src.calib.camera, progress=progress)
+
+
+def _estimate(src: Source, flow, imu: Table, gt: Table, stream: str,
               options: ConvertOptions, rep: ImportReport) -> tuple[Table, Table]:
     from bench.importers import timeoffset
 
     cam = src.calib.camera
-    t = np.asarray(src.frame_t_ns, np.int64)
-    images = (img for img, k in zip(src.images(), keep, strict=False) if k)
-    flow = timeoffset.flow_rates(
-        (to_gray8(im, what="camera frame for offset estimation") for im in images),
-        t[keep], cam, progress=options.progress)
     if stream == "imu":
         ref_t, ref_w = imu.t_ns, imu.values[:, :3]
     elif stream == "mocap":
