@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 
 #: Bumped whenever generated data would change; part of every cache key.
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"
 
 
 def cache_root() -> Path:

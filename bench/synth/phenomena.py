@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from bench.synth.render import Renderer, homography_img_ground
@@ -37,10 +38,16 @@ class Scene:
         self._motion = motion
 
     @staticmethod
-    def ground_points(renderer: Renderer, H: np.ndarray) -> np.ndarray:
-        """``(h, w, 2)`` world XY on the floor seen by every canvas pixel."""
+    def ground_points(renderer: Renderer, H: np.ndarray, step: int = 1) -> np.ndarray:
+        """``(h / step, w / step, 2)`` world XY on the floor seen by canvas pixels.
+
+        With ``step > 1`` the samples sit at the centres of ``step x step`` blocks, so
+        ``cv2.resize(..., INTER_LINEAR)`` of a map computed on them is aligned.
+        """
         w, h = renderer.canvas_size
-        uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        off = (step - 1) / 2
+        uu, vv = np.meshgrid(np.arange(-(-w // step)) * step + off,
+                             np.arange(-(-h // step)) * step + off)
         Hi = np.linalg.inv(H)
         X = Hi[0, 0] * uu + Hi[0, 1] * vv + Hi[0, 2]
         Y = Hi[1, 0] * uu + Hi[1, 1] * vv + Hi[1, 2]
@@ -89,6 +96,11 @@ class Scene:
         """Radiance with shadow and specular highlights applied (canvas pixels)."""
         if not self.shadow:
             return radiance
-        g = self.ground_points(renderer, H_of(renderer, R_world_camera, c_world_m))
+        # Light varies smoothly (penumbrae of centimetres): evaluate on 4x4 blocks.
+        step = 4
+        g = self.ground_points(renderer, H_of(renderer, R_world_camera, c_world_m), step)
         irr = 1.0 - self.direct_fraction * self._drone_shadow(g, t_s)
-        return radiance * irr.astype(np.float32)
+        w, h = renderer.canvas_size
+        big = cv2.resize(irr.astype(np.float32), (g.shape[1] * step, g.shape[0] * step),
+                         interpolation=cv2.INTER_LINEAR)[:h, :w]
+        return radiance * big

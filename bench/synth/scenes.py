@@ -202,7 +202,10 @@ def scene_texture(name: str, size: int, *, seed: int = 0) -> tuple[np.ndarray, f
 
 def cached_scene_texture(name: str, size: int, *, cache_dir: Path | None = None,
                          version: str = "") -> np.ndarray:
-    """:func:`scene_texture` (seed 0) cached as a 16-bit PNG: the same floor for every log."""
+    """:func:`scene_texture` (seed 0) cached as an 8-bit PNG: the same floor for every log.
+
+    8 bits are what the source photos carry; the albedo is 0.03 + 0.92 * DN / 255.
+    """
     from bench.synth import GENERATOR_VERSION, cache_root
 
     version = version or GENERATOR_VERSION
@@ -210,12 +213,12 @@ def cached_scene_texture(name: str, size: int, *, cache_dir: Path | None = None,
     f = folder / f"{name}-{size}-v{version}.png"
     if f.is_file():
         img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-        if img is not None and img.shape == (size, size) and img.dtype == np.uint16:
-            return img.astype(np.float32) / 65535.0
+        if img is not None and img.shape == (size, size) and img.dtype == np.uint8:
+            return (0.03 + 0.92 / 255.0 * img).astype(np.float32)
     albedo, _ = scene_texture(name, size)
-    q = np.rint(albedo * 65535.0).astype(np.uint16)
+    q = np.rint((albedo - 0.03) / 0.92 * 255.0).clip(0, 255).astype(np.uint8)
     folder.mkdir(parents=True, exist_ok=True)
     tmp = f.with_name(f.stem + f".{os.getpid()}.tmp.png")
     if cv2.imwrite(str(tmp), q):
         os.replace(tmp, f)
-    return q.astype(np.float32) / 65535.0
+    return (0.03 + 0.92 / 255.0 * q).astype(np.float32)
