@@ -338,3 +338,16 @@ def test_default_suite_groundtruth_velocity_plus_noise():
         m = evaluate(res, log.groundtruth)
         assert m["pos_rmse_m"] < 0.15, (log.name, m["pos_rmse_m"])
         assert m["nees_frac_in_95"] > 0.7 and m["nees_mean"] < 2 * 9, (log.name, m)
+
+
+def test_backend_exact_derotation_uses_per_feature_data(tmp_path):
+    log = open_log(make_tiny_log(tmp_path, n_frames=10))
+    base = _disp_measurements(log, np.array([-0.3, -0.1]), 1.0)
+    pts = np.random.default_rng(0).uniform([10, 10], [150, 90], (40, 2))
+    ms = [base[0]] + [Measurement(t_ns=m.t_ns, valid=True, disp_px=m.disp_px, points_px=pts,
+                                  flow_px=np.tile(m.disp_px, (40, 1))) for m in base[1:]]
+    res = run_backend(log, ms, {"derotation": "exact"})
+    assert res.stats["n_exact"] == 9 and res.conf["derotation"] == "exact"
+    np.testing.assert_allclose(res.v_camera_mps[1:], np.tile([-0.3, -0.1], (9, 1)), atol=1e-9)
+    res = run_backend(log, base, {"derotation": "exact"})  # no per-feature data: fallback
+    assert res.stats["n_exact"] == 0 and res.stats["n_thesis"] == 9
