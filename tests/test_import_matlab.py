@@ -183,6 +183,10 @@ def _drop(d: dict, *keys) -> dict:
     ({**MAPPING, "camera": {"time": "cam_time", "images": "nowhere"}},
      r"nowhere: image folder or video not found"),
     ({**MAPPING, "imu": {**MAPPING["imu"], "var": "imu.x"}}, r"no variable 'imu.x'"),
+    ({**MAPPING, "imu": {**MAPPING["imu"], "gyro_scale": "deg"}},
+     r"mapping: imu.gyro_scale must be a number, got 'deg'"),
+    ({**MAPPING, "range": {**MAPPING["range"], "index": 3}}, r"range.index 3 out of range"),
+    ({**MAPPING, "t0_ns": 1.5}, r"mapping: t0_ns must be an integer, got 1.5"),
 ])
 def test_mapping_mistakes_are_one_line(tmp_path, mapping, match):
     write_frames(tmp_path / "frames")

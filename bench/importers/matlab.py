@@ -140,13 +140,24 @@ def _cols(v: np.ndarray, spec: dict, key: str, n: int, what: str, mat: MatFile) 
     if max(idx) >= v.shape[1] or min(idx) < 0:
         raise LogError(f"{mat.path}: {what}.{key} {idx} out of range: '{spec['var']}' has "
                        f"{v.shape[1]} signals")
-    return v[:, idx] * float(spec.get(f"{key}_scale", 1.0))
+    return v[:, idx] * _num(spec, f"{key}_scale", 1.0, what)
+
+
+def _num(spec: dict, key: str, default: float, what: str, kind: type = float) -> Any:
+    """``spec[key]`` as a number of ``kind``, or a one-line error naming the entry."""
+    value = spec.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int | float) or (
+            kind is int and not float(value).is_integer()):
+        name = key if what == "mapping" else f"{what}.{key}"
+        need = "an integer" if kind is int else "a number"
+        raise LogError(f"mapping: {name} must be {need}, got {value!r}")
+    return kind(value)
 
 
 def _to_ns(t: np.ndarray, mapping: dict) -> np.ndarray:
-    scale = float(mapping.get("time_scale", 1.0))
+    scale = _num(mapping, "time_scale", 1.0, "mapping")
     return np.round(np.asarray(t, float) * scale * 1e9).astype(np.int64) + \
-        np.int64(mapping.get("t0_ns", 0))
+        np.int64(_num(mapping, "t0_ns", 0, "mapping", int))
 
 
 def _rotation(value: Any, what: str) -> np.ndarray:
@@ -191,8 +202,12 @@ def read_matlab(src: str | Path, mapping: dict, *, calib: CameraCalib,
         if "range" in mapping:
             spec = mapping["range"]
             t, v = read_signal(mat, spec, "range")
-            r = v[:, int(spec.get("index", 0))] * float(spec.get("scale", 1.0))
-            lo, hi = float(spec.get("min_m", 0.0)), float(spec.get("max_m", np.inf))
+            i = _num(spec, "index", 0, "range", int)
+            if not 0 <= i < v.shape[1]:
+                raise LogError(f"{mat.path}: range.index {i} out of range: '{spec['var']}' has "
+                               f"{v.shape[1]} signals")
+            r = v[:, i] * _num(spec, "scale", 1.0, "range")
+            lo, hi = _num(spec, "min_m", 0.0, "range"), _num(spec, "max_m", np.inf, "range")
             ok = np.isfinite(r) & (r >= lo) & (r <= hi) & (r > 0)
             if not ok.all():
                 rep.fix(f"range: dropped {int((~ok).sum())} readings outside [{lo}, {hi}] m")
