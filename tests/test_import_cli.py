@@ -72,6 +72,8 @@ def test_mapping_file_and_motive_csv_through_the_cli(tmp_path, capsys):
      "nope.yaml: mapping file not found"),
     (["import", "ros1", "{tmp}/b.bag", "{tmp}/out", "--mocap-alignment", "1,2,3"],
      "--mocap-alignment: expected yup, identity or 9 numbers"),
+    (["import", "ros1", "{tmp}/b.bag", "{tmp}/out", "--bits", "20"],
+     "bits must be an integer in 8..16"),
 ])
 def test_cli_errors_are_one_line(tmp_path, capsys, argv, match):
     write_bag(tmp_path / "b.bag", "ros1", n=4)

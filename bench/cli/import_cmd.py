@@ -120,12 +120,18 @@ def run(args) -> int:
     elif fmt == "rosbag":
         from bench.importers.rosbag import read_rosbag
 
-        topics = dict(mapping.get("topics") or {})
+        topics = mapping.get("topics") or {}
+        if not isinstance(topics, dict):
+            raise LogError(f"{args.mapping}: 'topics' must map image/imu/range/mocap/"
+                           "camera_info to topic names")
+        topics = dict(topics)
         for stream in ("image", "imu", "range", "mocap", "camera_info"):
             flag = getattr(args, f"{stream}_topic")
             if flag:
                 topics[stream] = flag
         bits = args.bits or mapping.get("bits")
+        if bits is not None and (not isinstance(bits, int) or not 8 <= bits <= 16):
+            raise LogError(f"bits must be an integer in 8..16, got {bits!r}")
         src = read_rosbag(args.src, topics=topics, stamps=args.stamps or mapping.get(
             "stamps", "header"), calib=calib, R_world_mocap=parse_alignment(align, "identity"),
             bits=bits, name=args.name, need_mocap=mocap_csv is None)
