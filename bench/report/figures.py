@@ -71,6 +71,16 @@ def log_axis(ax: Any, which: str = "x") -> None:
     axis.set_minor_formatter(NullFormatter())
 
 
+def min_span(ax: Any, span: float) -> None:
+    """Show at least ``span`` (data units) on y, with no offset notation, so that a
+    near-constant signal is not blown up to look noisy."""
+    ax.ticklabel_format(axis="y", useOffset=False)
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - span / 2, mid + span / 2)
+
+
 def not_shown(run: RunData, log: str | None, shown: list[str]) -> str:
     """A note naming the methods (of ``log``, or of the run) missing from a figure."""
     d = run.accuracy if log is None else run.accuracy[run.accuracy["log"] == log]
@@ -143,7 +153,10 @@ def fig_flight(run: RunData, traj: str, log: str, out_dir: Path, *, quantity: st
             sym = "p" if quantity == "position" else "v"
             ax.set_ylabel(f"${sym}_{name}$ world ({unit})")
         axs[-1].set_xlabel("time (s)")
-        axs[0].legend(loc="upper right", ncol=min(len(methods) + 1, 5), frameon=True)
+        for ax in axs:
+            min_span(ax, 0.05)
+        fig.legend(*axs[0].get_legend_handles_labels(), loc="outside lower center",
+                   ncol=min(len(methods) + 1, 6))
         fig.suptitle(f"{what}: estimate vs ground truth, {traj_title(traj)}, log {log}"
                      + not_shown(run, log, methods))
         return save(fig, out_dir, f"{quantity}_{slug(log)}")

@@ -106,14 +106,17 @@ def fig_feature_counts(run: RunData, traj: str, log: str, out_dir: Path) -> list
         for ax, (m, s) in zip(axs, series.items(), strict=True):
             t = (s["t_ns"] - t0) * 1e-9
             c = color(m, list(series))
-            ax.plot(t, s["n_detected"], color=c, ls="--", lw=1.0, label="detected")
-            ax.plot(t, s["n_selected"], color=c, lw=1.4, label="selected")
+            if np.array_equal(s["n_detected"], s["n_selected"]):
+                ax.plot(t, s["n_detected"], color=c, lw=1.4, label="detected = selected")
+            else:
+                ax.plot(t, s["n_detected"], color=c, ls="--", lw=1.0, label="detected")
+                ax.plot(t, s["n_selected"], color=c, lw=1.4, label="selected")
             if "n_tracked" in s:
                 ax.plot(t, s["n_tracked"], color="black", lw=0.8, alpha=0.6, label="tracked")
-            ax.set_ylabel("features")
+            ax.set_ylabel("features per frame")
             ax.set_title(method_label(m), loc="left")
             ax.legend(loc="upper right", ncol=3)
-            ax.set_ylim(bottom=0)
+            ax.set_ylim(0, 1.35 * max(float(s["n_detected"].max()), 1.0))  # room for legend
         axs[-1].set_xlabel("time (s)")
         fig.suptitle(f"Detected vs selected features per frame, {traj_title(traj)}, log {log}")
         return save(fig, out_dir, f"feature_counts_{slug(log)}")
