@@ -322,22 +322,38 @@ def test_backend_uses_sigma_px_and_rejects_bad_input(tmp_path):
 
 @pytest.mark.slow
 def test_default_suite_groundtruth_velocity_plus_noise():
-    """The fusion alone on the generated default suite (skipped until it is generated)."""
+    """The fusion alone on default-suite logs: ``pytest -m slow -s`` prints the figures.
+
+    Uses the generated suite, or (when the generator changed since) whatever complete
+    default-suite logs are cached: the fusion check needs a realistic log, not the
+    current generator's exact output. Skipped when none exists.
+    """
     from bench.backend import groundtruth_measurements
     from bench.errors import DatasetError
-    from bench.suites import suite_logs
+    from bench.suites import suite_folder, suite_logs
 
     try:
         paths = suite_logs("default", generate=False)
     except DatasetError as exc:
-        pytest.skip(str(exc))
+        folder = suite_folder("default")
+        paths = sorted(p for p in folder.iterdir() if (p / "meta.json").is_file()) \
+            if folder.is_dir() else []
+        if not paths:
+            pytest.skip(str(exc))
     for path in paths:
         log = open_log(path)
-        res = run_backend(log, groundtruth_measurements(log, sigma_mps=0.05, seed=0),
-                          {"sigma_cam_mps": 0.05})
-        m = evaluate(res, log.groundtruth)
-        assert m["pos_rmse_m"] < 0.15, (log.name, m["pos_rmse_m"])
-        assert m["nees_frac_in_95"] > 0.7 and m["nees_mean"] < 2 * 9, (log.name, m)
+        for seed in range(3):
+            res = run_backend(log, groundtruth_measurements(log, sigma_mps=0.05, seed=seed),
+                              {"sigma_cam_mps": 0.05})
+            m = evaluate(res, log.groundtruth)
+            print(f"{log.name} seed {seed}: pos_rmse_m {m['pos_rmse_m']:.4f} "
+                  f"(x {m['pos_rmse_x_m']:.4f} y {m['pos_rmse_y_m']:.4f} "
+                  f"z {m['pos_rmse_z_m']:.4f}) vel_rmse_mps {m['vel_rmse_mps']:.4f} "
+                  f"nees_mean {m['nees_mean']:.2f} in95 {m['nees_frac_in_95']:.2f} "
+                  f"ekf {res.ekf_time_s:.2f} s wall / {res.stats['loop_cpu_s']:.2f} s cpu "
+                  f"for {res.stats['n_imu_samples']} IMU samples")
+            assert m["pos_rmse_m"] < 0.15, (log.name, m["pos_rmse_m"])
+            assert m["nees_frac_in_95"] > 0.7 and m["nees_mean"] < 2 * 9, (log.name, m)
 
 
 def test_backend_exact_derotation_uses_per_feature_data(tmp_path):
