@@ -37,7 +37,11 @@ class MatFile:
     """Variables of a v7 or v7.3 .mat file, fetched by dotted path (``data.imu.time``)."""
 
     def __init__(self, path: str | Path) -> None:
-        import h5py
+        try:
+            import h5py
+        except ImportError as exc:
+            raise LogError("MATLAB import needs the 'h5py' package: pip install 'ofbench[io]'") \
+                from exc
 
         self.path = Path(path)
         if not self.path.is_file():

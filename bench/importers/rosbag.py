@@ -42,10 +42,14 @@ _CHANNELS = {"bgr8": ("bgr", 3), "rgb8": ("rgb", 3), "bgra8": ("bgr", 4), "rgba8
 
 
 def _open(path: Path):
-    from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.rosbag1 import ReaderError as Ros1Error
-    from rosbags.rosbag2 import ReaderError as Ros2Error
-    from rosbags.typesys import Stores, get_typestore
+    try:
+        from rosbags.highlevel import AnyReader, AnyReaderError
+        from rosbags.rosbag1 import ReaderError as Ros1Error
+        from rosbags.rosbag2 import ReaderError as Ros2Error
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError as exc:
+        raise LogError("ROS bag import needs the 'rosbags' package: "
+                       "pip install 'ofbench[io]'") from exc
 
     if path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
         path = path.parent  # a ROS 2 storage file inside its bag folder
