@@ -119,10 +119,11 @@ def _initial_filter(log: FlightLog, c: Mapping[str, Any]) -> ErrorStateEKF:
 
 
 def _check_measurements(log: FlightLog, measurements: Sequence[Measurement]) -> None:
-    if len(measurements) != len(log):
-        raise BenchError(f"{log.name}: {len(measurements)} measurements for {len(log)} frames")
-    t = np.fromiter((m.t_ns for m in measurements), np.int64, len(measurements))
-    bad = np.nonzero(t != log.frame_t_ns)[0]
+    n = len(measurements)
+    if not 1 <= n <= len(log):
+        raise BenchError(f"{log.name}: {n} measurements for {len(log)} frames")
+    t = np.fromiter((m.t_ns for m in measurements), np.int64, n)
+    bad = np.nonzero(t != log.frame_t_ns[:n])[0]
     if len(bad):
         raise BenchError(f"{log.name}: measurement {bad[0]} has t_ns={t[bad[0]]}, frame has "
                          f"{log.frame_t_ns[bad[0]]}")
@@ -131,6 +132,9 @@ def _check_measurements(log: FlightLog, measurements: Sequence[Measurement]) -> 
 def run_backend(log: FlightLog, measurements: Sequence[Measurement],
                 conf: Mapping | None = None) -> BackendResult:
     """Fuse one log's measurements (one per frame, in frame order) with its IMU and range.
+
+    ``measurements`` cover the log's first ``F`` frames (all of them, or a prefix, e.g.
+    for ``--max-frames``); the result has ``F`` rows.
 
     The filter starts at the first frame from ground truth (the thesis's "initial pose
     known"), zero biases; it propagates with every IMU sample and updates with each range
@@ -149,8 +153,8 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
     axis = axis / np.linalg.norm(axis)
     ekf = _initial_filter(log, c)
 
-    F = len(log)
-    tf = log.frame_t_ns
+    F = len(measurements)
+    tf = log.frame_t_ns[:F]
     t0 = int(tf[0])
     imu_t, imu_v = log.imu.t_ns, log.imu.values
     rng_t, rng_v = log.range.t_ns, log.range.values[:, 0]

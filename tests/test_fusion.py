@@ -298,7 +298,11 @@ def test_backend_uses_sigma_px_and_rejects_bad_input(tmp_path):
     log = open_log(make_tiny_log(tmp_path, n_frames=8))
     ms = _disp_measurements(log, np.array([-0.3, -0.1]), 1.0)
     with pytest.raises(BenchError, match="measurements"):
-        run_backend(log, ms[:-1])
+        run_backend(log, ms + ms[-1:])
+    with pytest.raises(BenchError, match="has t_ns"):
+        run_backend(log, ms[1:])
+    short = run_backend(log, ms[:5])  # a prefix of the frames (--max-frames)
+    assert short.P.shape == (5, 15, 15) and len(short.estimate) == 5
     with pytest.raises(ParameterError):
         run_backend(log, ms, {"derotation": "wrong"})
     with pytest.raises(ParameterError):
