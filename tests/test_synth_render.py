@@ -18,11 +18,16 @@ from bench.synth.scenes import TEXEL_M
 SMALL = {"width": 320, "height": 200, "fx": 262.5, "fy": 262.5, "cx": 160.0, "cy": 100.0}
 
 
+@pytest.fixture(scope="module")
+def texture_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("cache")
+
+
 @pytest.fixture(autouse=True)
-def small_floor(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def small_floor(monkeypatch: pytest.MonkeyPatch, texture_cache: Path) -> None:
     """Tests render over a small floor cached in a temporary folder."""
     monkeypatch.setattr(phenomena, "TEXTURE_MIN_SIZE", 512)
-    monkeypatch.setenv("OFBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("OFBENCH_CACHE", str(texture_cache))
 
 
 def lk_errors(path: Path, spec: FlightSpec) -> np.ndarray:
