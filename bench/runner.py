@@ -330,7 +330,8 @@ def _evaluate(job: _Job, log: FlightLog, fconf: Mapping[str, Any],
     n = max(len(job.measurements), 1)
     timing["ekf_ms_per_frame"] = backend.ekf_time_s * 1e3 / n
     result = {"metrics": {k: _num(v) for k, v in metrics.items()}, "timing": timing,
-              "features": _features_summary(job.measurements), "fusion": dict(backend.conf)}
+              "features": _features_summary(job.measurements), "fusion": dict(backend.conf),
+              "fusion_stats": dict(backend.stats)}
     return result, _series(job, backend, log)
 
 
