@@ -126,7 +126,7 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
         raise DatasetError(f"{spec.name}: the flight goes below 5 cm altitude")
     half_fov = np.hypot(cam.width / 2 / cam.fx, cam.height / 2 / cam.fy) * 1.3
     reach = np.abs(p_coarse[:, :2]).max() + p_coarse[:, 2].max() * half_fov + 0.1
-    scene = ph.Scene(spec, reach_m=float(reach), rng=rng_ph)
+    scene = ph.Scene(spec, reach_m=float(reach), rng=rng_ph, path_xy=p_coarse[:, :2])
     scene.bind_motion(motion)
     finest = p_coarse[:, 2].min() * 0.95 / cam.fx
     keep_from = int(np.clip(np.round(np.log2(finest / TEXEL_M)), 0, 3))

@@ -1,4 +1,17 @@
-"""The scene a flight sees: floor albedo plus the phenomena that mislead feature trackers."""
+"""The scene a flight sees: floor albedo plus the phenomena that mislead feature trackers.
+
+Each phenomenon is physically motivated and switched on by name (``FlightSpec.phenomena``):
+
+* ``shadow``: the drone's own shadow from the ceiling lamp (an area light: soft edges).
+  It moves with the drone, so features on its edge report zero motion.
+* ``specular``: a glossy floor coat reflects the lamp (Blinn-Phong lobe); the highlight
+  sits near the mirror point between lamp and camera, so it moves with the camera.
+* ``lowtexture``: matte, nearly uniform patches (tape, paper) where corners vanish.
+* ``repetitive``: patches of a periodic dot grid (a rubber mat) whose period is close to
+  the per-frame image motion: the aperture / aliasing trap of trackers.
+* ``objects``: small boxes on the floor; parallax breaks the plane-induced homography.
+* ``flicker``: mains light modulation at 100 Hz (in :mod:`bench.synth.render`).
+"""
 
 from __future__ import annotations
 
@@ -19,13 +32,31 @@ def H_of(renderer: Renderer, R_world_camera: np.ndarray, c_world_m: np.ndarray) 
 class Scene:
     """Floor albedo and the switched-on phenomena of one flight."""
 
-    def __init__(self, spec, *, reach_m: float, rng: np.random.Generator) -> None:
+    def __init__(self, spec, *, reach_m: float, rng: np.random.Generator,
+                 path_xy: np.ndarray | None = None) -> None:
         self.spec = spec
         self.rng = rng
         size = max(TEXTURE_MIN_SIZE, int(np.ceil(2 * reach_m / TEXEL_M / 64)) * 64)
         self.albedo = cached_scene_texture(spec.scene, size)
         self.height_fn = None
         on = set(spec.phenomena)
+        # Placement draws come from their own stream, so switching one phenomenon on
+        # never changes the draws of the others.
+        extra = np.random.default_rng([spec.seed, 0x5EED])
+        path = np.zeros((1, 2)) if path_xy is None else path_xy
+        if "lowtexture" in on:
+            self.albedo = low_texture_patches(self.albedo, path, extra)
+        if "repetitive" in on:
+            self.albedo = repetitive_patches(self.albedo, path, extra)
+        self.boxes = None
+        if "objects" in on:
+            from bench.synth.objects import BoxRenderer, place_boxes
+
+            self.boxes = BoxRenderer(place_boxes(path, extra), extra)
+            self.height_fn = self.boxes.height_at
+        self.specular = "specular" in on
+        self.spec_gain = 0.8  # peak highlight relative to a white diffuse floor
+        self.spec_exponent = 250.0
         # One ceiling lamp (an area light, so shadows have a penumbra) near the centre.
         self.lamp_w = np.array([*rng.uniform(-0.6, 0.6, 2), 2.8])
         self.lamp_radius_m = 0.05
@@ -89,18 +120,87 @@ class Scene:
 
     def overlay_fn(self, t_sub: np.ndarray, cam_pose):
         """Compositor of 3-D objects into each sub-frame, or None."""
-        return None
+        if self.boxes is None:
+            return None
+        R_sub, c_sub = cam_pose(t_sub)
+        boxes = self.boxes
+
+        def overlay(img: np.ndarray, H: np.ndarray, K: np.ndarray, i: int) -> None:
+            boxes.composite(img, K, R_sub[i], c_sub[i])
+
+        return overlay
+
+    def _specular(self, g_xy: np.ndarray, c_world_m: np.ndarray) -> np.ndarray:
+        """Blinn-Phong highlight of the lamp on a glossy floor at points ``g_xy``."""
+        G = np.concatenate([g_xy, np.zeros(g_xy.shape[:-1] + (1,))], -1)
+        l_dir = self.lamp_w - G
+        v_dir = c_world_m - G
+        h = l_dir / np.linalg.norm(l_dir, axis=-1, keepdims=True) + \
+            v_dir / np.linalg.norm(v_dir, axis=-1, keepdims=True)
+        n_dot_h = h[..., 2] / np.linalg.norm(h, axis=-1)
+        return self.spec_gain * np.clip(n_dot_h, 0.0, 1.0) ** self.spec_exponent
 
     def lighting(self, renderer: Renderer, radiance: np.ndarray, R_world_camera: np.ndarray,
                  c_world_m: np.ndarray, t_s: float) -> np.ndarray:
         """Radiance with shadow and specular highlights applied (canvas pixels)."""
-        if not self.shadow:
+        if not (self.shadow or self.specular):
             return radiance
         # Light varies smoothly (penumbrae of centimetres): evaluate on 4x4 blocks.
         step = 4
         g = self.ground_points(renderer, H_of(renderer, R_world_camera, c_world_m), step)
-        irr = 1.0 - self.direct_fraction * self._drone_shadow(g, t_s)
         w, h = renderer.canvas_size
-        big = cv2.resize(irr.astype(np.float32), (g.shape[1] * step, g.shape[0] * step),
-                         interpolation=cv2.INTER_LINEAR)[:h, :w]
-        return radiance * big
+
+        def full(small: np.ndarray) -> np.ndarray:
+            return cv2.resize(small.astype(np.float32), (g.shape[1] * step, g.shape[0] * step),
+                              interpolation=cv2.INTER_LINEAR)[:h, :w]
+
+        shadowed = self._drone_shadow(g, t_s) if self.shadow else None
+        if shadowed is not None:
+            radiance = radiance * full(1.0 - self.direct_fraction * shadowed)
+        if self.specular:
+            # The highlight needs the lamp to reach the floor point: where the drone
+            # shadows the floor, it dims the highlight too.
+            spec = self._specular(g, c_world_m)
+            if shadowed is not None:
+                spec = spec * (1.0 - shadowed)
+            radiance = radiance + full(spec)
+        return radiance
+
+
+def _patch_mask(shape: tuple[int, int], path_xy: np.ndarray, rng: np.random.Generator, *,
+                n: int, radius_m: tuple[float, float], edge_m: float) -> np.ndarray:
+    """``(H, W)`` soft mask (0..1) of irregular blobs near the flight path."""
+    size = shape[0]
+    ds = 8  # blobs are drawn on an 8x coarser grid, then smoothly upsampled
+    small = np.zeros((size // ds + 1, size // ds + 1), np.float32)
+    centre = (size - 1) / 2
+    for _ in range(n):
+        x, y = path_xy[rng.integers(len(path_xy))] + rng.uniform(-0.3, 0.3, 2)
+        r = rng.uniform(*radius_m)
+        axes = (int(r / TEXEL_M / ds), int(r * rng.uniform(0.5, 1.0) / TEXEL_M / ds))
+        c = (int((x / TEXEL_M + centre) / ds), int((y / TEXEL_M + centre) / ds))
+        cv2.ellipse(small, c, axes, float(rng.uniform(0, 180)), 0, 360, 1.0, -1)
+    small = cv2.GaussianBlur(small, (0, 0), max(edge_m / TEXEL_M / ds, 0.5))
+    return cv2.resize(small, (size, size), interpolation=cv2.INTER_LINEAR)
+
+
+def low_texture_patches(albedo: np.ndarray, path_xy: np.ndarray,
+                        rng: np.random.Generator) -> np.ndarray:
+    """Matte patches: contrast drops to 4 % of the floor's around a uniform grey."""
+    m = _patch_mask(albedo.shape, path_xy, rng, n=6, radius_m=(0.12, 0.3), edge_m=0.01)
+    flat = float(rng.uniform(0.35, 0.65)) + 0.04 * (albedo - albedo.mean())
+    return (albedo + m * (flat - albedo)).astype(np.float32)
+
+
+def repetitive_patches(albedo: np.ndarray, path_xy: np.ndarray,
+                       rng: np.random.Generator, *, period_m: float = 0.022) -> np.ndarray:
+    """Patches of a dot grid (period ``period_m``, anti-aliased analytic dots)."""
+    m = _patch_mask(albedo.shape, path_xy, rng, n=5, radius_m=(0.15, 0.35), edge_m=0.004)
+    size = albedo.shape[0]
+    coord = (np.arange(size, dtype=np.float32) - (size - 1) / 2) * TEXEL_M / period_m
+    fx = coord - np.round(coord)
+    d = np.sqrt(fx[None, :] ** 2 + fx[:, None] ** 2) * (period_m / TEXEL_M)  # texels
+    r = 0.3 * period_m / TEXEL_M
+    dots = np.clip(r - d + 0.5, 0.0, 1.0)  # one-texel anti-aliased edge
+    grid = 0.8 - 0.65 * dots
+    return (albedo + m * (grid - albedo)).astype(np.float32)

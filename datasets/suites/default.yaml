@@ -1,7 +1,7 @@
 # The embedded default suite: the thesis's four trajectories (section 3.3) at one
 # commanded speed in normal light, one evaluation scene each. Sized so that generating
 # it takes about a minute and `bench run --methods all` a few minutes on 2 cores:
-# 640x400 binned mode, 30 Hz, 10 s per flight -> 4 x 297 = 1188 frames.
+# 640x400 binned mode, 30 Hz, 10 s per flight -> 4 x 295 = 1180 frames.
 name: default
 description: 4 trajectories x 0.5 m/s, normal light, eval scenes, 640x400 @ 30 Hz, 10 s each
 defaults:

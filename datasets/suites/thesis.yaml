@@ -1,6 +1,6 @@
 # The thesis's experiment matrix (section 3.3): 4 trajectories x 3 commanded speeds x
 # 2 lighting levels, one evaluation scene per trajectory. 640x400 @ 30 Hz, 15 s each:
-# 24 x 447 = 10728 frames.
+# 24 x 445 = 10680 frames.
 name: thesis
 description: 4 trajectories x 3 speeds (0.3/0.5/0.7 m/s) x 2 lighting (normal/low), 15 s each
 defaults:

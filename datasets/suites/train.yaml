@@ -1,6 +1,6 @@
 # Training flights: one per training scene (never an eval texture), trajectories,
 # speeds, lighting and phenomena varied round-robin. 640x400 @ 30 Hz, 7 s each:
-# 18 x 207 = 3726 frames.
+# 18 x 205 = 3690 frames.
 name: train
 description: 18 flights over the training scenes, mixed motion, light and phenomena, 7 s each
 defaults:
@@ -14,5 +14,6 @@ cycle:
   motion.kind: [line1d, line2d, circle, spiral]
   motion.speed_mps: [0.3, 0.5, 0.7]
   lighting: [normal, normal, low]
-  phenomena: [[], [shadow], [flicker], [shadow, flicker]]
+  phenomena: [[], [shadow], [specular], [lowtexture], [repetitive], [objects], [flicker],
+              [shadow, flicker]]
 name: "{scene}_{motion.kind}_{motion.speed_mps}mps_{lighting}"

@@ -1,0 +1,90 @@
+"""Each phenomenon is switchable and does what its physics says."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.logio import open_log
+from bench.synth import phenomena
+from bench.synth.generate import FlightSpec, generate_log
+from bench.synth.motion import MotionParams
+from bench.synth.objects import Box, place_boxes
+from bench.synth.render import CameraParams
+
+CAM = CameraParams(width=160, height=100, fx=200.0, fy=200.0, cx=80.0, cy=50.0, noise=False)
+
+
+@pytest.fixture(scope="module")
+def texture_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(autouse=True)
+def small_floor(monkeypatch: pytest.MonkeyPatch, texture_cache: Path) -> None:
+    monkeypatch.setattr(phenomena, "TEXTURE_MIN_SIZE", 512)
+    monkeypatch.setenv("OFBENCH_CACHE", str(texture_cache))
+
+
+def _frames(tmp_path: Path, phen: tuple[str, ...], **kw) -> tuple[np.ndarray, object]:
+    spec = FlightSpec("p", MotionParams("line1d", 0.3, 0.8, hover_s=0.1, ramp_s=0.2,
+                                        amplitude_m=0.2), scene="mat_eval", camera=CAM,
+                      phenomena=phen, sensor_noise=False, seed=5, **kw)
+    log = open_log(generate_log(spec, tmp_path / "-".join(phen or ("none",))))
+    return np.stack([log.read_image(i) for i in range(len(log))]).astype(float), log
+
+
+def test_phenomena_are_switchable_and_change_the_image(tmp_path: Path) -> None:
+    base, _ = _frames(tmp_path, ())
+    for name in ("shadow", "specular", "lowtexture", "repetitive", "objects"):
+        img, log = _frames(tmp_path, (name,))
+        assert log.meta["phenomena"] == [name]
+        assert np.abs(img - base).mean() > 0.5, name
+
+
+def test_shadow_darkens_and_specular_brightens(tmp_path: Path) -> None:
+    base, _ = _frames(tmp_path, ())
+    shadow, _ = _frames(tmp_path, ("shadow",))
+    spec, _ = _frames(tmp_path, ("specular",))
+    # The auto-exposure compensates part of it, so compare the darkest / brightest parts.
+    assert np.percentile(shadow - base, 2) < -10
+    assert np.percentile(spec - base, 99.5) > 10
+
+
+def test_low_texture_removes_gradients(tmp_path: Path) -> None:
+    base, _ = _frames(tmp_path, ())
+    flat, _ = _frames(tmp_path, ("lowtexture",))
+    g = [np.abs(np.diff(x, axis=2)).mean() for x in (base, flat)]
+    assert g[1] < 0.9 * g[0]
+
+
+def test_flicker_modulates_frame_brightness(tmp_path: Path) -> None:
+    steady, _ = _frames(tmp_path, ())
+    flick, _ = _frames(tmp_path, ("flicker",), flicker_depth=0.3)
+    ratio = flick.mean(axis=(1, 2)) / steady.mean(axis=(1, 2))
+    assert ratio.std() > 0.03  # 100 Hz sampled at 30 Hz with ~5 ms exposures
+
+
+def test_boxes_raise_the_floor_under_the_range_sensor() -> None:
+    spec = FlightSpec("p", MotionParams("line1d", 0.3, 1.0), phenomena=("objects",),
+                      scene="mat_eval", camera=CAM)
+    scene = phenomena.Scene(spec, reach_m=0.5, rng=np.random.default_rng(0),
+                            path_xy=np.zeros((3, 2)))
+    boxes = scene.boxes.boxes
+    assert scene.height_fn is not None and len(boxes) > 0
+    tops = scene.height_fn(np.array([[b.x, b.y] for b in boxes] + [[5.0, 5.0]]))
+    assert np.allclose(tops, [b.h for b in boxes] + [0.0])
+
+
+def test_box_geometry_and_placement() -> None:
+    b = Box(0.0, 0.0, 0.1, 0.05, 0.2, 0.0)
+    assert b.footprint_contains(np.array([[0.09, 0.04], [0.11, 0.0]])).tolist() == [True, False]
+    faces = b.faces()
+    assert len(faces) == 5 and np.allclose(faces[-1][3], [0, 0, 1])
+    for o, e1, e2, n in faces:  # normals point out of the box
+        assert np.dot(n, o + 0.5 * (e1 + e2) - [0, 0, 0.1]) > 0
+    boxes = place_boxes(np.zeros((5, 2)), np.random.default_rng(0), n=4)
+    assert len(boxes) == 4
+    assert all(np.hypot(p.x, p.y) < 0.6 for p in boxes)
