@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from bench.logio import open_log
-from bench.synth import phenomena
-from bench.synth.generate import T0_NS, FlightSpec, generate_log
+from bench.synth import phenomena, selfcheck
+from bench.synth.generate import FlightSpec, generate_log
 from bench.synth.motion import Motion, MotionParams
-from bench.synth.render import CameraParams, MipTexture, homography_img_ground
+from bench.synth.render import CameraParams, MipTexture
 from bench.synth.scenes import TEXEL_M
 
 SMALL = {"width": 320, "height": 200, "fx": 262.5, "fy": 262.5, "cx": 160.0, "cy": 100.0}
@@ -32,34 +31,7 @@ def small_floor(monkeypatch: pytest.MonkeyPatch, texture_cache: Path) -> None:
 
 def lk_errors(path: Path, spec: FlightSpec) -> np.ndarray:
     """|LK displacement - H_{k+1} H_k^-1 prediction| (px) over consecutive frames."""
-    log = open_log(path)
-    cam = log.calib.camera
-    K, dist = cam.K, np.asarray(cam.distortion)
-    m = Motion(spec.motion)
-    t = (log.frame_t_ns - T0_NS) * 1e-9
-    R_wc = m.rotation(t).as_matrix() @ cam.R_body_camera
-    c = m.kinematics(t)[0]
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-    errs = []
-    for k in range(len(t) - 1):
-        a, b = log.read_image(k), log.read_image(k + 1)
-        pts = cv2.goodFeaturesToTrack(a, 200, 0.01, 6)
-        nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=(21, 21), maxLevel=3)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, winSize=(21, 21), maxLevel=3)
-        ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(back - pts, axis=2)[:, 0] < 0.5)
-        P = pts[ok, 0].astype(np.float64)
-        und = cv2.undistortPoints(P[:, None], K, dist, None, None, K, crit)[:, 0] \
-            if dist.any() else P
-        H = homography_img_ground(K, R_wc[k + 1], c[k + 1]) @ np.linalg.inv(
-            homography_img_ground(K, R_wc[k], c[k]))
-        q = H @ np.c_[und, np.ones(len(und))].T
-        q = (q[:2] / q[2]).T
-        if dist.any():
-            xn = (q - [cam.cx, cam.cy]) / [cam.fx, cam.fy]
-            q = cv2.projectPoints(np.c_[xn, np.ones(len(xn))], np.zeros(3), np.zeros(3), K,
-                                  dist)[0][:, 0]
-        errs.append(np.linalg.norm(nxt[ok, 0] - q, axis=1))
-    return np.concatenate(errs)
+    return selfcheck.lk_errors(open_log(path), Motion(spec.motion))
 
 
 def _spec(camera: CameraParams, kind: str = "circle", **kw) -> FlightSpec:
