@@ -39,6 +39,8 @@ REF_MEDIAN_KEY = "ref_median_s"
 REF_IQR_KEY = "ref_iqr_s"
 REF_ID_KEY = "reference_id"
 IS_REF_KEY = "is_reference"
+#: A benchmark noisier than the reference op can absorb may declare a looser threshold.
+THRESHOLD_KEY = "guard_threshold"
 
 
 class PerfError(BenchError):
@@ -80,14 +82,15 @@ def benchmark_with_reference(benchmark: Any, target: Callable[..., Any], *,
                              args_fn: Callable[[], tuple] | None = None, rounds: int,
                              warmup_rounds: int = 3,
                              reference: Callable[[], None] | None = None,
-                             reference_id: str = REFERENCE_ID) -> Any:
+                             reference_id: str = REFERENCE_ID, ref_repeats: int = 3) -> Any:
     """Time ``target`` with pytest-benchmark, interleaving the reference op per round.
 
     Runs ``benchmark.pedantic`` with one call per round (``iterations=1``); the untimed
-    setup of each round first times ``reference()`` once, then builds the round's
-    arguments with ``args_fn()`` (if given). The reference's median and IQR over the
-    timed rounds (seconds) go into ``benchmark.extra_info``. Returns ``target``'s last
-    result.
+    setup of each round first times ``reference()`` ``ref_repeats`` times and keeps the
+    fastest (the first call after a heavy target pays for the caches and memory it left
+    behind, and a lone spike is dropped), then builds the round's arguments with
+    ``args_fn()`` (if given). The reference's median and IQR over the timed rounds
+    (seconds) go into ``benchmark.extra_info``. Returns ``target``'s last result.
     """
     ref = reference or _default_reference()
     ref_s: list[float] = []
@@ -95,9 +98,12 @@ def benchmark_with_reference(benchmark: Any, target: Callable[..., Any], *,
     clock = getattr(benchmark, "_timer", None) or time.perf_counter
 
     def setup() -> tuple[tuple, dict] | None:
-        t0 = clock()
-        ref()
-        ref_s.append(clock() - t0)
+        best = math.inf
+        for _ in range(max(1, ref_repeats)):
+            t0 = clock()
+            ref()
+            best = min(best, clock() - t0)
+        ref_s.append(best)
         return (tuple(args_fn()), {}) if args_fn is not None else None
 
     result = benchmark.pedantic(target, setup=setup, rounds=rounds,
@@ -341,10 +347,12 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
             rows.append(Row(c.key, c.group, "not compared", **common,
                             base_norm=float(b["norm"]), change=change, note=why))
             continue
-        status = ("REGRESSION" if change > threshold
-                  else "faster" if change < 1.0 / threshold else "ok")
+        limit = max(threshold, float(c.extra_info.get(THRESHOLD_KEY) or 0.0))
+        status = ("REGRESSION" if change > limit
+                  else "faster" if change < 1.0 / limit else "ok")
         rows.append(Row(c.key, c.group, status, **common, base_norm=float(b["norm"]),
-                        change=change))
+                        change=change, note=f"own limit x{limit:.2f}" if limit > threshold
+                        else ""))
     for key, b in base.items():
         if key not in current:
             rows.append(Row(key, b.get("group"), "missing", base_norm=float(b["norm"]),

@@ -37,7 +37,7 @@ V_WORLD_MPS = np.array([0.5, 0.2, 0.0])
 #: imports and set-up, under ~3 minutes on 2 shared cores.
 ROUNDS: dict[str, dict[str, tuple[int, int]]] = {
     "short": {"reference": (30, 3), "frame": (25, 5), "heavy": (5, 2), "cnn": (30, 5),
-              "micro": (100, 10), "fusion": (10, 2), "io": (8, 1), "synth": (3, 1)},
+              "micro": (100, 10), "fusion": (10, 2), "io": (8, 1), "synth": (5, 1)},
     "full": {"reference": (200, 10), "frame": (200, 20), "heavy": (30, 5), "cnn": (200, 20),
              "micro": (1000, 50), "fusion": (50, 5), "io": (40, 3), "synth": (10, 2)},
 }

@@ -25,6 +25,11 @@ def test_log_decode_frame(benchmark, perf, tiny_log_640) -> None:
              backend="opencv")
 
 
+# Allocation- and write-heavy: its CPU time (system time of page faults and writes) swung
+# 1.7x between identical runs on the shared 2-core machine while the reference op's did not.
+SYNTH_GUARD_THRESHOLD = 2.0
+
+
 def test_synth_flight(benchmark, perf, tmp_path) -> None:
     """``generate_log`` of a 0.3 s line2d flight over 'gravel': scene set-up, 4 rendered
     640x400 frames (blur, noise, AE), sensors and writing the log."""
@@ -36,7 +41,7 @@ def test_synth_flight(benchmark, perf, tmp_path) -> None:
     benchmark.group = "io:synth"
     out = perf.run(benchmark, generate.generate_log, "synth", args_fn=lambda: (spec, next(paths)),
                    scene=spec.scene, resolution=f"{spec.camera.width}x{spec.camera.height}",
-                   backend="opencv+numpy")
+                   backend="opencv+numpy", guard_threshold=SYNTH_GUARD_THRESHOLD)
     n = len(open_log(out))
     benchmark.extra_info["n_frames"] = n
     assert n >= 2

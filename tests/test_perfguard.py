@@ -102,6 +102,17 @@ def test_threshold_is_a_parameter_and_faster_is_reported(tmp_path, baseline, cap
     capsys.readouterr()
 
 
+def test_a_benchmark_may_declare_a_looser_limit(tmp_path) -> None:
+    base = pg.make_baseline([pg.load_run(_write_run(tmp_path / "b.json", [
+        _bench("t.py::test_noisy", 10e-3), _bench("t.py::test_plain", 10e-3)]))])
+    run = pg.combine([pg.load_run(_write_run(tmp_path / "r.json", [
+        _bench("t.py::test_noisy", 17e-3, **{pg.THRESHOLD_KEY: 2.0}),
+        _bench("t.py::test_plain", 17e-3)]))])
+    rows = {r.key: r for r in pg.compare(run, base, threshold=1.5)}
+    assert rows["t.py::test_noisy"].status == "ok" and "x2.00" in rows["t.py::test_noisy"].note
+    assert rows["t.py::test_plain"].status == "REGRESSION"
+
+
 def test_thread_mismatch_is_not_compared(tmp_path, baseline) -> None:
     run = _write_run(tmp_path / "run.json", [_bench(f"{M}[orb_lk]", 50e-3, threads=2)])
     (row,) = [r for r in pg.compare(pg.combine([pg.load_run(run)]),
