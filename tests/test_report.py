@@ -21,12 +21,12 @@ from bench.errors import BenchError
 from bench.report import print_summary, write_report
 from bench.report.data import load_run, nominal_logs
 from bench.report.latex import document, escape
+from bench.report.markdown import to_markdown
 from bench.report.tables import (
     all_tables,
     lightweight_table,
     robustness_tables,
     spiral_axis_table,
-    to_markdown,
     trajectory_tables,
 )
 from bench.results import ResultStore
@@ -464,3 +464,24 @@ def test_report_from_a_real_run_of_the_runner(tmp_path: Path) -> None:
 def test_load_run_refuses_a_folder_without_results(tmp_path: Path) -> None:
     with pytest.raises(BenchError, match="no results"):
         load_run(tmp_path)
+
+
+def test_realtime_results_have_their_own_table(fake_run: Path, capsys) -> None:
+    from bench.report.tables import realtime_tables
+
+    store = ResultStore(fake_run)
+    store.put("rt-1", {"log": {"name": "circle_05_normal", "tags": {"trajectory": "circle"}},
+                       "trial": 0, "mode": "realtime", "status": "ok",
+                       "method": {"name": "orb_lk", "params": {}, "identity": {}},
+                       "realtime": {"rt_rate_hz": 30.0, "rt_achieved_hz": 29.5,
+                                    "rt_latency_p99_ms": 12.25, "rt_frames_dropped": 3,
+                                    "rt_keeps_up": False}})
+    run = load_run(fake_run)
+    (t,) = realtime_tables(run)
+    assert t.header == ["Method", "rate (Hz)", "frames dropped", "achieved (Hz)",
+                        "latency p99 (ms)", "keeps up"]
+    assert t.rows == [["ORB", "30.0", "3", "29.5", "12.2", "no"]]
+    # The replay carries no metrics: the accuracy tables ignore it.
+    assert [r[0] for r in trajectory_tables(run)[2].rows] == ["ORB", "FPC", "SuperPoint", "Ours"]
+    print_summary(fake_run, realtime=True)
+    assert "Real-time replay: circle_05_normal" in capsys.readouterr().out

@@ -38,7 +38,8 @@ def print_summary(run_dir: str | Path, *, realtime: bool = False) -> None:
     With ``realtime``, print the real-time replay tables instead.
     """
     from bench.report.data import load_run
-    from bench.report.tables import realtime_tables, tables_markdown, trajectory_tables
+    from bench.report.markdown import tables_markdown
+    from bench.report.tables import realtime_tables, trajectory_tables
 
     run = load_run(run_dir)
     tables = realtime_tables(run) if realtime else trajectory_tables(run)
@@ -58,7 +59,8 @@ def write_report(run_dir: str | Path, out_dir: str | Path | None = None, *,
     """
     from bench.report.data import load_run
     from bench.report.latex import document, to_tabular
-    from bench.report.tables import all_tables, tables_markdown
+    from bench.report.markdown import tables_markdown
+    from bench.report.tables import all_tables
 
     bad = sorted(set(formats) - set(FORMATS))
     if bad:

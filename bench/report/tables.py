@@ -1,9 +1,10 @@
-"""The report's tables, built from a run's tidy DataFrame; rendered to Markdown here.
+"""The report's tables, built from a run's tidy DataFrame.
 
 Each builder returns :class:`Table` objects (plain strings in cells) that the Markdown
-and LaTeX renderers share. Failed results become ``FAILED (a)`` with the reason in a
-footnote; a group that failed only partly shows its value with a footnote saying so.
-With several trials, cells are ``mean ± std`` (sample std across trials).
+(:mod:`bench.report.markdown`) and LaTeX (:mod:`bench.report.latex`) renderers share.
+Failed results become ``FAILED (a)`` with the reason in a footnote; a group that failed
+only partly shows its value with a footnote saying so. With several trials, cells are
+``mean ± std`` (sample std across trials).
 """
 
 from __future__ import annotations
@@ -338,20 +339,34 @@ def realtime_tables(run: RunData) -> list[Table]:
     d = run.df[run.df["mode"] == "realtime"]
     if d.empty:
         return []
-    keys = [c for c in d.columns if c.startswith("rt_") and d[c].notna().any()]
+    present = [c for c in d.columns if c.startswith("rt_") and d[c].notna().any()]
+    keys = [k for k in _RT_ORDER if k in present] + [k for k in present if k not in _RT_ORDER]
     header = ["Method"] + [_rt_label(k) for k in keys]
     out = []
     for log in dict.fromkeys(d["log"]):
         dl = d[d["log"] == log]
         notes = Notes()
-        rows = [[method_label(m)] + [Group.of(dl[dl["method"] == m]).cell(
-            k, notes, 0 if k.endswith(("_frames", "processed", "dropped")) else 1) for k in keys]
-            for m in run.methods(dl)]
+        rows = [[method_label(m)] + [_rt_cell(Group.of(dl[dl["method"] == m]), k, notes)
+                                     for k in keys] for m in run.methods(dl)]
         out.append(Table(f"realtime_{log}", f"Real-time replay: {log}", header, rows,
                          ["Capture thread keeps only the latest frame; processing thread runs "
                           "the method (thesis 2.11).", f"Machine: {_machine(run)}."],
                          notes.lines()))
     return out
+
+
+#: Column order of bench.realtime's keys (others follow alphabetically).
+_RT_ORDER = ("rt_rate_hz", "rt_frames_offered", "rt_frames_processed", "rt_frames_dropped",
+             "rt_drop_frac", "rt_achieved_hz", "rt_latency_median_ms", "rt_latency_p99_ms",
+             "rt_process_mean_ms")
+
+
+def _rt_cell(g: Group, key: str, notes: Notes) -> str:
+    vals = g.ok[key].dropna() if key in g.ok else pd.Series([], dtype=object)
+    if len(vals) and all(isinstance(v, bool | np.bool_) for v in vals):
+        return "yes" if all(vals) else ("no" if not any(vals) else f"{int(sum(vals))}/{len(vals)}")
+    digits = 0 if "frames" in key or key.endswith("dropped") else 2 if key.endswith("frac") else 1
+    return g.cell(key, notes, digits)
 
 
 def _rt_label(key: str) -> str:
@@ -369,26 +384,3 @@ def all_tables(run: RunData) -> list[Table]:
     if spiral is not None:
         out.append(spiral)
     return out + robustness_tables(run) + [lightweight_table(run)] + realtime_tables(run)
-
-
-# ---------------------------------------------------------------------------- Markdown
-def _md_escape(s: str) -> str:
-    return s.replace("|", "\\|")
-
-
-def to_markdown(table: Table) -> str:
-    """GitHub-flavoured Markdown: bold title, pipe table, caption and footnotes."""
-    lines = [f"**{table.title}**", ""]
-    lines.append("| " + " | ".join(_md_escape(h) for h in table.header) + " |")
-    lines.append("|" + "|".join(":---" if a == "l" else "---:" for a in table.align) + "|")
-    for row in table.rows:
-        lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
-    if table.caption or table.notes:
-        lines.append("")
-        lines += [f"{c}  " for c in table.caption] + [f"{n}  " for n in table.notes]
-        lines[-1] = lines[-1].rstrip()
-    return "\n".join(lines) + "\n"
-
-
-def tables_markdown(tables: Sequence[Table]) -> str:
-    return "\n".join(to_markdown(t) for t in tables)
