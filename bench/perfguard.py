@@ -3,9 +3,9 @@
 Absolute times on a shared machine move by 10-30 % between runs, so nothing here compares
 them. Every benchmark's median is divided by the median of a fixed **reference
 operation** (:func:`make_reference_op`: OpenCV Gaussian blur + pyramidal LK on a fixed
-640x400 image) timed *in the same rounds* — :func:`benchmark_with_reference` runs the
-reference once before every timed round, so both see the same load — and only these
-normalised ratios are compared with a committed baseline. A benchmark regresses when its
+640x400 image) timed *in the same rounds* (:func:`benchmark_with_reference`: best of
+three before every timed round, so both see the same load), and only these normalised
+ratios are compared with a committed baseline. A benchmark regresses when its
 normalised ratio grew by more than ``threshold`` (default x1.5); a benchmark missing from
 the baseline or from the run is reported, never failed.
 
@@ -20,6 +20,7 @@ import datetime as _dt
 import json
 import math
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -392,10 +393,7 @@ def format_table(rows: Sequence[Row], *, threshold: float = DEFAULT_THRESHOLD) -
                        for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
              for cells in (head, *body)]
     lines.insert(1, "-" * len(lines[0]))
-    counts: dict[str, int] = {}
-    for r in rows:
-        counts[r.status] = counts.get(r.status, 0) + 1
-    summary = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+    summary = ", ".join(f"{n} {s}" for s, n in sorted(Counter(r.status for r in rows).items()))
     lines.append(f"norm = median / reference-op median (same rounds); change = norm / "
                  f"baseline norm; fails above x{threshold:.2f}. {summary or 'no benchmarks'}")
     return "\n".join(lines)
