@@ -399,6 +399,23 @@ def format_table(rows: Sequence[Row], *, threshold: float = DEFAULT_THRESHOLD) -
     return "\n".join(lines)
 
 
+def _where(machine_info: dict[str, Any], commit_info: dict[str, Any]) -> str:
+    ofb = machine_info.get("ofbench") or {}
+    cpu = ofb.get("cpu") or (machine_info.get("cpu") or {}).get("brand_raw") or "?"
+    commit = str(commit_info.get("id") or ofb.get("git_commit") or "?")[:12]
+    return (f"{cpu} ({ofb.get('cpu_count', '?')} cpus), commit {commit}"
+            f"{'-dirty' if commit_info.get('dirty') else ''}")
+
+
+def format_context(runs: Sequence[Run], baseline: dict[str, Any]) -> str:
+    """Two lines naming the machines and commits of the run(s) and of the baseline."""
+    first = baseline.get("runs") or [{}]
+    return (f"run:      {len(runs)} file(s), {_where(runs[0].machine_info, runs[0].commit_info)}"
+            f"\nbaseline: {len(first)} run(s), "
+            f"{_where(first[0].get('machine_info') or {}, first[0].get('commit_info') or {})}, "
+            f"created {baseline.get('created', '?')}")
+
+
 def format_run(current: dict[str, Combined]) -> str:
     """The table without a baseline (``bench perf show``)."""
     rows = [Row(c.key, c.group, "", median_ms=c.median_s * 1e3, iqr_ms=c.iqr_s * 1e3,

@@ -80,6 +80,7 @@ def test_slowed_method_is_flagged_unchanged_is_not(tmp_path, baseline, capsys) -
     out, err = capsys.readouterr()
     assert code == perf_cmd.EXIT_REGRESSION
     assert "REGRESSION" in out and "x2.00" in out and "orb_lk" in err and "fpc" not in err
+    assert "baseline: 1 run(s)" in out and "commit abc123" in out
 
 
 def test_missing_and_new_alone_do_not_fail(tmp_path, baseline, capsys) -> None:

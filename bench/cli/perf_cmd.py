@@ -56,9 +56,10 @@ def add_parser(sub) -> None:
 def run_compare(args) -> int:
     from bench import perfguard as pg
 
-    current = pg.combine([pg.load_run(p) for p in args.runs])
+    runs = [pg.load_run(p) for p in args.runs]
     baseline = pg.load_baseline(args.baseline)
-    rows = pg.compare(current, baseline, threshold=args.threshold)
+    rows = pg.compare(pg.combine(runs), baseline, threshold=args.threshold)
+    print(pg.format_context(runs, baseline))
     print(pg.format_table(rows, threshold=args.threshold))
     bad = pg.regressions(rows)
     if bad:
