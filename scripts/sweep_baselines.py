@@ -5,7 +5,8 @@ others held at their defaults), every setting run on the same frames of every tr
 log through the shared back-end. Objective: the planar velocity RMSE of the camera
 measurement against ground truth (``bench.metrics`` ``meas_vel_rmse_mps``), pooled over
 all logs (``sqrt(sum n_i rmse_i^2 / sum n_i)``). A value is chosen only if its valid-frame
-fraction is at least 99 % of the default's (so no setting wins by refusing hard frames).
+fraction is at least 99 % of the default's (so no setting wins by refusing hard frames);
+validity thresholds are chosen by the fused (EKF) velocity RMSE instead.
 Options that the baseline keeps off by definition (keep_tracks, fb_check) are swept for
 the record and never adopted. Finally the chosen values are run together.
 
@@ -60,11 +61,17 @@ GRID: dict[str, dict[Any, list[Any]]] = {
     "fpc": {
         "window": ["hann", "none"],
         "subpixel": ["foroosh", "upsample"],
+        "crop": [1.0, 0.75, 0.5, 0.35],
         "downscale": [1, 2, 4],
+        "min_peak": [0.0, 0.05, 0.1, 0.15],
     },
 }
 #: Off by definition of the baseline: swept for the record, never adopted.
 NOT_ADOPTED = {"keep_tracks", "fb_check"}
+#: Validity thresholds trade measurements for quality, so the measurement RMSE (over
+#: valid frames only) would always favour rejecting more: they are chosen by the fused
+#: velocity RMSE instead, where a missing update costs drift.
+THRESHOLDS = {"min_peak", "min_psr"}
 OUT_DIR = Path(__file__).resolve().parents[1] / "reports" / "sweeps"
 
 
@@ -107,10 +114,11 @@ def run_one(method: str, conf: dict[str, Any], log: FlightLog, frames: list) -> 
 
 def pooled(df: pd.DataFrame) -> pd.DataFrame:
     """Per setting: pooled RMSE over logs, valid fraction, median ms/frame."""
-    g = df.assign(sq=df.meas_vel_rmse_mps ** 2 * df.n_meas).groupby(["param", "conf"],
-                                                                     sort=False)
+    g = df.assign(sq=df.meas_vel_rmse_mps ** 2 * df.n_meas,
+                  sqf=df.vel_rmse_mps ** 2).groupby(["param", "conf"], sort=False)
     out = pd.DataFrame({
         "meas_vel_rmse_mps": np.sqrt(g.sq.sum() / g.n_meas.sum()),
+        "fused_vel_rmse_mps": np.sqrt(g.sqf.mean()),
         "worst_log_rmse_mps": g.meas_vel_rmse_mps.max(),
         "valid_frac": g.valid_frac.mean(),
         "ms_per_frame": g.ms_per_frame.median(),
@@ -119,15 +127,24 @@ def pooled(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def choose(summary: pd.DataFrame, method: str) -> dict[str, Any]:
-    """Best value per swept parameter (validity guard), excluding NOT_ADOPTED options."""
+    """Best value per swept parameter, excluding NOT_ADOPTED options.
+
+    Thresholds by the fused velocity RMSE; everything else by the measurement RMSE among
+    values keeping at least 99 % of the default's valid frames.
+    """
     base = summary[summary.param == "default"].iloc[0]
     chosen: dict[str, Any] = {}
     for param, rows in summary[summary.param != "default"].groupby("param", sort=False):
-        if set(param.split("+")) & NOT_ADOPTED:
+        keys = set(param.split("+"))
+        if keys & NOT_ADOPTED:
             continue
         cand = pd.concat([rows, base.to_frame().T])
-        cand = cand[cand.valid_frac >= 0.99 * base.valid_frac]
-        best = cand.loc[cand.meas_vel_rmse_mps.astype(float).idxmin()]
+        if keys & THRESHOLDS:
+            objective = "fused_vel_rmse_mps"
+        else:
+            objective = "meas_vel_rmse_mps"
+            cand = cand[cand.valid_frac >= 0.99 * base.valid_frac]
+        best = cand.loc[cand[objective].astype(float).idxmin()]
         chosen.update(json.loads(best.conf))
     defaults = METHODS[method].default_conf
     return {k: v for k, v in chosen.items() if defaults[k] != v}

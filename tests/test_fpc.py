@@ -160,3 +160,24 @@ def test_tiny_log_displacement_matches_the_flight(tmp_path) -> None:
     expected = np.array([0.3 * cam.fx, 0.1 * cam.fy]) / 30.0
     disp = np.array([m.disp_px for m in ms[1:]])
     np.testing.assert_allclose(disp, np.broadcast_to(expected, disp.shape), atol=0.05)
+
+
+def test_central_crop_reduces_yaw_smear() -> None:
+    # a 1 degree rotation about the image centre plus a shift: the flow grows with the
+    # radius, so a central crop sees a purer translation (and a stronger peak)
+    for name in ("gravel", "camera"):
+        img = getattr(data, name)()
+        h, w = img.shape
+        M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), 1.0, 1.0)
+        M[:, 2] += [1.5, -0.8]
+        a, b = crop(img), crop(cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR))
+        full = run_pair(PhaseCorrelationEstimator(), a, b)
+        small = run_pair(PhaseCorrelationEstimator({"crop": 0.35}), a, b)
+        err_full = np.hypot(*(full.disp_px - [1.5, -0.8]))
+        err_small = np.hypot(*(small.disp_px - [1.5, -0.8]))
+        assert err_small < 0.25 and err_small < err_full / 2, (name, err_small, err_full)
+        assert small.diagnostics["peak"] > full.diagnostics["peak"]
+    with pytest.raises(ParameterError, match="crop"):
+        PhaseCorrelationEstimator({"crop": 0.0})
+    m = run_pair(PhaseCorrelationEstimator({"min_peak": 2.0}), a, b)
+    assert not m.valid and "peak" in m.diagnostics

@@ -40,9 +40,11 @@ class PhaseCorrelationEstimator(VelocityEstimator):
     ``disp_px`` is the ``(du, dv)`` displacement of the image content from the previous
     frame to this one (the same sign as a feature tracker's mean flow), in full-resolution
     pixels. ``diagnostics`` carries the peak quality: ``psr`` (peak-to-sidelobe ratio) and
-    ``peak`` (correlation energy within 1 px of the peak, in [0, 1]); the measurement is
-    valid when ``psr >= min_psr``. ``sigma_px`` is ``sigma_k_px / psr`` per axis when
-    ``sigma_k_px > 0`` (an empirical calibration, see docs/baselines.md), else None.
+    ``peak`` (correlation energy within 1 px of the peak, about 1 for a pure translation);
+    the measurement is valid when ``psr >= min_psr`` and ``peak >= min_peak``.
+    ``sigma_px`` is ``sigma_k_px / psr`` per axis when ``sigma_k_px > 0``, else None.
+    ``crop`` keeps the central part of the image: under yaw the flow grows with the
+    distance from the centre and smears the peak, so a smaller field of view can win.
     No ``points_px``: the back-end derotates with the first-order model (eq. 17-18).
     """
 
@@ -52,8 +54,10 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         "window": "hann",  # "hann" | "none"
         "subpixel": "foroosh",  # "foroosh" | "upsample" | "integer"
         "upsample_factor": 20,  # "upsample": grid refinement, 1/px
+        "crop": 1.0,  # central fraction of each image side used (less yaw smear)
         "downscale": 1,  # process at 1/downscale resolution (INTER_AREA), integer
         "min_psr": 8.0,  # validity: peak-to-sidelobe ratio at least this
+        "min_peak": 0.0,  # validity: correlation energy near the peak at least this
         "sigma_k_px": 0.0,  # sigma_px = sigma_k_px / psr; 0 = report no sigma
     }
 
@@ -64,7 +68,9 @@ class PhaseCorrelationEstimator(VelocityEstimator):
             (c["window"] in WINDOWS, f"window must be one of {', '.join(WINDOWS)}"),
             (c["subpixel"] in SUBPIXEL, f"subpixel must be one of {', '.join(SUBPIXEL)}"),
             (c["upsample_factor"] >= 2, "upsample_factor must be >= 2"),
+            (0.0 < c["crop"] <= 1.0, "crop must be in (0, 1]"),
             (c["downscale"] >= 1, "downscale must be >= 1"),
+            (c["min_peak"] >= 0, "min_peak must be >= 0"),
             (c["min_psr"] >= 0, "min_psr must be >= 0"),
             (c["sigma_k_px"] >= 0, "sigma_k_px must be >= 0"),
         ]
@@ -82,18 +88,22 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         self._window = None
 
     def _prepare(self, image: np.ndarray) -> np.ndarray:
-        """``image`` at the working resolution (float32 when downscaled)."""
-        s = self.conf["downscale"]
-        if s == 1:
-            return image
+        """The central ``crop`` of ``image`` at 1/``downscale`` resolution.
+
+        Both are chosen so that the scale is exact and the crop stays centred: the
+        displacement of the crop is the image's (a pure translation model).
+        """
+        s, c = self.conf["downscale"], self.conf["crop"]
         h, w = image.shape
-        if h // s < 16 or w // s < 16:
-            raise BenchError(f"{self.name}: downscale={s} leaves under 16 px of a "
+        ch, cw = int(h * c) // s * s, int(w * c) // s * s
+        if ch // s < 16 or cw // s < 16:
+            raise BenchError(f"{self.name}: crop={c}, downscale={s} leave under 16 px of a "
                              f"{w}x{h} image")
-        # crop to a multiple of s so the scale is exact, then box-average
-        img = image[: h - h % s, : w - w % s]
-        return cv2.resize(img, (img.shape[1] // s, img.shape[0] // s),
-                          interpolation=cv2.INTER_AREA)
+        y0, x0 = (h - ch) // 2, (w - cw) // 2
+        img = image[y0:y0 + ch, x0:x0 + cw]
+        if s == 1:
+            return img
+        return cv2.resize(img, (cw // s, ch // s), interpolation=cv2.INTER_AREA)
 
     def process(self, frame: Frame) -> Measurement:
         """Phase-correlate ``frame`` with the previous one (its spectrum is cached)."""
@@ -114,7 +124,7 @@ class PhaseCorrelationEstimator(VelocityEstimator):
                                  upsample_factor=self.conf["upsample_factor"])
         disp = pk.shift_px * self.conf["downscale"]
         diag = {"psr": pk.psr, "peak": pk.peak}
-        if pk.psr < self.conf["min_psr"]:
+        if pk.psr < self.conf["min_psr"] or pk.peak < self.conf["min_peak"]:
             return Measurement.invalid(frame.t_ns, diagnostics=diag)
         k = self.conf["sigma_k_px"]
         sigma = np.full(2, k / pk.psr) if k > 0 else None
