@@ -288,7 +288,7 @@ def test_latex_document_parses(tmp_path: Path) -> None:
 
 def test_latex_escape_and_checker_catch_errors() -> None:
     assert escape("a_b%c&d#e$f") == r"a\_b\%c\&d\#e\$f"
-    assert escape("1 ± 2 ~x^y") == r"1 $\pm$ 2 \textasciitilde{}x\textasciicircum{}y"
+    assert escape("1 ± 2 ~x^y") == r"1 $\pm$ 2 $\sim$x\textasciicircum{}y"
     with pytest.raises(AssertionError):
         check_latex("\\documentclass{article}\\usepackage{booktabs}\n"
                     "\\begin{tabular}{lr}\na & b & c \\\\\n\\end{tabular}\n")
@@ -298,7 +298,8 @@ def test_latex_escape_and_checker_catch_errors() -> None:
 
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="no TeX installed")
 def test_latex_compiles(tmp_path: Path) -> None:
-    run_dir = make_fake_run(tmp_path)
+    run_dir = make_fake_run(tmp_path, speeds=(0.3, 0.5), lightings=("normal", "low"), trials=2,
+                            fail=("superpoint", "weights_v1.pt: 100% missing & #1 {x}"))
     write_report(run_dir, tmp_path / "rep", formats=["tex"])
     out = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error",
                           "tables.tex"], cwd=tmp_path / "rep", capture_output=True, timeout=120)
@@ -485,3 +486,15 @@ def test_realtime_results_have_their_own_table(fake_run: Path, capsys) -> None:
     assert [r[0] for r in trajectory_tables(run)[2].rows] == ["ORB", "FPC", "SuperPoint", "Ours"]
     print_summary(fake_run, realtime=True)
     assert "Real-time replay: circle_05_normal" in capsys.readouterr().out
+
+
+def test_a_realtime_only_run_renders(tmp_path: Path) -> None:
+    store = ResultStore(tmp_path / "rt")
+    store.put("rt-1", {"log": {"name": "l", "tags": {}}, "trial": 0, "mode": "realtime",
+                       "status": "ok", "method": {"name": "fpc", "params": {}, "identity": {}},
+                       "realtime": {"rt_achieved_hz": 29.5}})
+    run = load_run(tmp_path / "rt")
+    assert [t.name for t in all_tables(run)] == ["realtime_l"]
+    res = write_report(tmp_path / "rt", figures=True)
+    assert not [p for p in res.files if p.suffix == ".png"]
+    assert any("no accuracy results" in s for s in res.skipped)

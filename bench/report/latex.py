@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from bench.report.tables import Table
 
 _ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
-            "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+            "_": r"\_", "{": r"\{", "}": r"\}", "~": r"$\sim$",
             "^": r"\textasciicircum{}", "±": r"$\pm$", "≈": r"$\approx$", "≥": r"$\geq$",
             "≤": r"$\leq$", "→": r"$\rightarrow$", "<": r"$<$", ">": r"$>$", "–": "--",
             "—": "---", "·": r"$\cdot$", "×": r"$\times$"}

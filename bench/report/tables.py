@@ -383,4 +383,5 @@ def all_tables(run: RunData) -> list[Table]:
     spiral = spiral_axis_table(run)
     if spiral is not None:
         out.append(spiral)
-    return out + robustness_tables(run) + [lightweight_table(run)] + realtime_tables(run)
+    light = [lightweight_table(run)] if not run.accuracy.empty else []
+    return out + robustness_tables(run) + light + realtime_tables(run)
