@@ -115,8 +115,8 @@ def fig_feature_counts(run: RunData, traj: str, log: str, out_dir: Path) -> list
                 ax.plot(t, s["n_tracked"], color="black", lw=0.8, alpha=0.6, label="tracked")
             ax.set_ylabel("features per frame")
             ax.set_title(method_label(m), loc="left")
-            ax.legend(loc="upper right", ncol=3)
-            ax.set_ylim(0, 1.35 * max(float(s["n_detected"].max()), 1.0))  # room for legend
+            ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=3, frameon=False)
+            ax.set_ylim(0, 1.1 * max(float(s["n_detected"].max()), 1.0))
         axs[-1].set_xlabel("time (s)")
         fig.suptitle(f"Detected vs selected features per frame, {traj_title(traj)}, log {log}")
         return save(fig, out_dir, f"feature_counts_{slug(log)}")
@@ -181,7 +181,8 @@ def fig_threshold(run: RunData, traj: str, log: str, out_dir: Path) -> list[Path
             ax2.set_ylim(bottom=0)
             ax2.grid(False)
             ax.set_title(method_label(m), loc="left")
-            ax.legend(la + lb, [ln.get_label() for ln in la + lb], loc="upper right", ncol=2)
+            ax.legend(la + lb, [ln.get_label() for ln in la + lb], loc="lower right",
+                      bbox_to_anchor=(1.0, 1.0), ncol=2, frameon=False)  # above the axes
         axs[-1].set_xlabel("time (s)")
         fig.suptitle(f"Adaptive threshold and selected features, {traj_title(traj)}, log {log}")
         return save(fig, out_dir, f"threshold_{slug(log)}")
