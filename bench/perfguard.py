@@ -267,7 +267,8 @@ def make_baseline(runs: Sequence[Run]) -> dict[str, Any]:
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "note": "norm = benchmark median / reference-op median timed in the same rounds; "
                 "median_ms etc. are informational only (machine-dependent).",
-        "runs": [{"file": r.path.name, "datetime": r.datetime, "machine_info": r.machine_info,
+        "runs": [{"file": r.path.name, "datetime": r.datetime,
+                  "machine_info": _without_flags(r.machine_info),
                   "commit_info": r.commit_info} for r in runs],
         "benchmarks": {
             c.key: {"group": c.group, "norm": c.norm, "norm_runs": list(c.norms),
@@ -276,6 +277,12 @@ def make_baseline(runs: Sequence[Run]) -> dict[str, Any]:
                     "extra_info": c.extra_info}
             for c in merged.values()},
     }
+
+
+def _without_flags(machine_info: dict[str, Any]) -> dict[str, Any]:
+    """pytest-benchmark's machine info minus the CPU feature flags (100+ lines of noise)."""
+    cpu = {k: v for k, v in (machine_info.get("cpu") or {}).items() if k != "flags"}
+    return {**machine_info, "cpu": cpu} if "cpu" in machine_info else dict(machine_info)
 
 
 def load_baseline(path: str | Path) -> dict[str, Any]:
