@@ -14,6 +14,7 @@ import itertools
 import json
 import os
 import re
+import sys
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -168,11 +169,17 @@ def _cached_key(folder: Path) -> str | None:
 
 
 @contextmanager
-def _lock(folder: Path):
+def _lock(folder: Path, *, verbose: bool = True):
     """Exclusive lock: parallel callers never write the same log twice."""
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / ".lock", "w") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if verbose:
+                print(f"waiting for another process that is generating {folder.name} ...",
+                      file=sys.stderr, flush=True)
+            fcntl.flock(f, fcntl.LOCK_EX)
         try:
             yield
         finally:
@@ -192,7 +199,7 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True) -> lis
     specs = suite_specs(name)
     folder = suite_folder(name)
     out: list[Path] = []
-    with _lock(folder):
+    with _lock(folder, verbose=progress):
         todo = [s for s in specs if force or _cached_key(folder / s.name) != s.key()]
         bar = None
         if todo and progress:
