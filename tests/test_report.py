@@ -226,6 +226,19 @@ def test_robustness_tables_only_with_several_conditions(tmp_path: Path) -> None:
     assert _row(light, "SuperPoint")[1].startswith("FAILED")
 
 
+def test_every_result_table_lists_all_logs(tmp_path: Path) -> None:
+    from bench.report.tables_extra import all_results_table
+
+    run_dir = make_fake_run(tmp_path, speeds=(0.3, 0.7), trajs=("line1d", "circle"))
+    t = all_results_table(load_run(run_dir))
+    assert t.align == "llrrrr" and not t.tex
+    assert len(t.rows) == 2 * 2 * len(METHODS)
+    row = next(r for r in t.rows if r[:2] == ["circle_07_normal", "Ours"])
+    ms = _stored(run_dir, "circle_07_normal", "ours", "timing", "time_mean_ms")[0]
+    assert row[4] == f"{ms:.2f}"
+    assert next(r for r in t.rows if r[1] == "SuperPoint")[2:] == ["FAILED (a)", "-", "-", "-"]
+
+
 def test_nominal_log_is_normal_light_middle_speed(tmp_path: Path) -> None:
     run_dir = make_fake_run(tmp_path, speeds=(0.3, 0.5, 0.7), lightings=("low", "normal"))
     assert nominal_logs(load_run(run_dir), "circle") == ["circle_05_normal"]
@@ -280,9 +293,10 @@ def check_latex(text: str) -> None:
 
 def test_latex_document_parses(tmp_path: Path) -> None:
     run_dir = make_fake_run(tmp_path, speeds=(0.3, 0.5), lightings=("normal", "low"), trials=2)
-    tex = document(all_tables(load_run(run_dir)), title="run_1 100%")
+    tables = [t for t in all_tables(load_run(run_dir)) if t.tex]
+    tex = document(tables, title="run_1 100%")
     check_latex(tex)
-    assert tex.count(r"\toprule") == len(all_tables(load_run(run_dir)))
+    assert tex.count(r"\toprule") == len(tables) >= 10
     assert "line1d\\_05\\_normal" in tex and r"$\pm$" in tex
 
 
@@ -468,7 +482,7 @@ def test_load_run_refuses_a_folder_without_results(tmp_path: Path) -> None:
 
 
 def test_realtime_results_have_their_own_table(fake_run: Path, capsys) -> None:
-    from bench.report.tables import realtime_tables
+    from bench.report.tables_extra import realtime_tables
 
     store = ResultStore(fake_run)
     store.put("rt-1", {"log": {"name": "circle_05_normal", "tags": {"trajectory": "circle"}},

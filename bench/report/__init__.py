@@ -39,7 +39,8 @@ def print_summary(run_dir: str | Path, *, realtime: bool = False) -> None:
     """
     from bench.report.data import load_run
     from bench.report.markdown import tables_markdown
-    from bench.report.tables import realtime_tables, trajectory_tables
+    from bench.report.tables import trajectory_tables
+    from bench.report.tables_extra import realtime_tables
 
     run = load_run(run_dir)
     tables = realtime_tables(run) if realtime else trajectory_tables(run)
@@ -79,11 +80,12 @@ def write_report(run_dir: str | Path, out_dir: str | Path | None = None, *,
         res.files.append(p)
     if "tex" in formats:
         p = out / "tables.tex"
-        p.write_text(document(tables, title=f"Report of {run.run_dir.name}"))
+        tex_tables = [t for t in tables if t.tex]
+        p.write_text(document(tex_tables, title=f"Report of {run.run_dir.name}"))
         res.files.append(p)
         frag = out / "tex"
         frag.mkdir(exist_ok=True)
-        for t in tables:
+        for t in tex_tables:
             (frag / f"{t.name}.tex").write_text(to_tabular(t))
             res.files.append(frag / f"{t.name}.tex")
     if figures:

@@ -43,10 +43,14 @@ class Table:
     rows: list[list[str]]
     caption: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    #: Leading text columns (left-aligned); the rest are numbers (right-aligned).
+    n_text_cols: int = 1
+    #: Also in the LaTeX document (False for tables too long for one page).
+    tex: bool = True
 
     @property
     def align(self) -> str:
-        return "l" + "r" * (len(self.header) - 1)
+        return "l" * self.n_text_cols + "r" * (len(self.header) - self.n_text_cols)
 
 
 class Notes:
@@ -320,12 +324,12 @@ def lightweight_table(run: RunData) -> Table:
                "n/a: the method has no network (or does not report the figure). Freq. mean: "
                "1000 / mean over logs of the per-log mean ms; Freq. min: the slowest log.",
                "Rates were measured on this run's machine "
-               f"({_machine(run)}), not on the thesis's embedded board."]
+               f"({machine_text(run)}), not on the thesis's embedded board."]
     return Table("lightweight", "Lightweight criteria (thesis 3.6)", header, rows, caption,
                  notes.lines())
 
 
-def _machine(run: RunData) -> str:
+def machine_text(run: RunData) -> str:
     cpu = run.df["cpu"].dropna() if "cpu" in run.df else pd.Series([], dtype=object)
     thr = run.df["threads"].dropna() if "threads" in run.df else pd.Series([], dtype=object)
     parts = [str(cpu.iloc[0]) if len(cpu) else "CPU unknown"]
@@ -334,54 +338,14 @@ def _machine(run: RunData) -> str:
     return ", ".join(parts)
 
 
-def realtime_tables(run: RunData) -> list[Table]:
-    """Real-time replay results (``rt_*`` keys), one table per log, if the run has them."""
-    d = run.df[run.df["mode"] == "realtime"]
-    if d.empty:
-        return []
-    present = [c for c in d.columns if c.startswith("rt_") and d[c].notna().any()]
-    keys = [k for k in _RT_ORDER if k in present] + [k for k in present if k not in _RT_ORDER]
-    header = ["Method"] + [_rt_label(k) for k in keys]
-    out = []
-    for log in dict.fromkeys(d["log"]):
-        dl = d[d["log"] == log]
-        notes = Notes()
-        rows = [[method_label(m)] + [_rt_cell(Group.of(dl[dl["method"] == m]), k, notes)
-                                     for k in keys] for m in run.methods(dl)]
-        out.append(Table(f"realtime_{log}", f"Real-time replay: {log}", header, rows,
-                         ["Capture thread keeps only the latest frame; processing thread runs "
-                          "the method (thesis 2.11).", f"Machine: {_machine(run)}."],
-                         notes.lines()))
-    return out
-
-
-#: Column order of bench.realtime's keys (others follow alphabetically).
-_RT_ORDER = ("rt_rate_hz", "rt_frames_offered", "rt_frames_processed", "rt_frames_dropped",
-             "rt_drop_frac", "rt_achieved_hz", "rt_latency_median_ms", "rt_latency_p99_ms",
-             "rt_process_mean_ms")
-
-
-def _rt_cell(g: Group, key: str, notes: Notes) -> str:
-    vals = g.ok[key].dropna() if key in g.ok else pd.Series([], dtype=object)
-    if len(vals) and all(isinstance(v, bool | np.bool_) for v in vals):
-        return "yes" if all(vals) else ("no" if not any(vals) else f"{int(sum(vals))}/{len(vals)}")
-    digits = 0 if "frames" in key or key.endswith("dropped") else 2 if key.endswith("frac") else 1
-    return g.cell(key, notes, digits)
-
-
-def _rt_label(key: str) -> str:
-    base = key.removeprefix("rt_")
-    for suf, unit in (("_ms", "ms"), ("_hz", "Hz"), ("_s", "s")):
-        if base.endswith(suf):
-            return base.removesuffix(suf).replace("_", " ") + f" ({unit})"
-    return base.replace("_", " ")
-
-
 def all_tables(run: RunData) -> list[Table]:
     """Every table of the report, in reading order."""
+    from bench.report.tables_extra import all_results_table, realtime_tables
+
     out = trajectory_tables(run) + trajectory_tables(run, extended=True)
     spiral = spiral_axis_table(run)
     if spiral is not None:
         out.append(spiral)
     light = [lightweight_table(run)] if not run.accuracy.empty else []
-    return out + robustness_tables(run) + light + realtime_tables(run)
+    every = [all_results_table(run)] if not run.accuracy.empty else []
+    return out + robustness_tables(run) + light + every + realtime_tables(run)
