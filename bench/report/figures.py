@@ -61,12 +61,12 @@ def save(fig: Any, out_dir: Path, name: str) -> list[Path]:
 
 
 def log_axis(ax: Any, which: str = "x") -> None:
-    """Log scale with plain tick labels at 1, 2, 5 x 10^k (readable over a short range)."""
+    """Log scale with plain tick labels at 1, 2, 3, 5 x 10^k (readable over a short range)."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     axis = ax.xaxis if which == "x" else ax.yaxis
     (ax.set_xscale if which == "x" else ax.set_yscale)("log")
-    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 3.0, 5.0)))
     axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     axis.set_minor_formatter(NullFormatter())
 
