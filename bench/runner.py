@@ -147,10 +147,10 @@ def _series(job: _Job, backend: Any, log: FlightLog) -> dict[str, np.ndarray]:
             [s if s is not None else np.full(len(p), np.nan) for _, p, s in pts]
         ).astype(np.float32)
     mid = len(ms) // 2
-    cand = next((m.extras.get("candidates_px") for m in ms[mid:] if "candidates_px" in m.extras),
-                None)
-    if cand is not None:
-        out["cand_px"] = np.asarray(cand, np.float32)
+    cand_i = next((i for i in range(mid, len(ms)) if "candidates_px" in ms[i].extras), None)
+    if cand_i is not None:  # all candidates of one frame (thesis fig. 24)
+        out["cand_px"] = np.asarray(ms[cand_i].extras["candidates_px"], np.float32)
+        out["cand_frame"] = np.int32(cand_i)
     if backend is not None:
         est = backend.estimate
         out.update({"v_camera_meas_mps": backend.v_camera_mps,
