@@ -94,7 +94,9 @@ def expand_manifest(data: dict[str, Any], suite: str) -> list[dict[str, Any]]:
     defaults = data.get("defaults", {}) or {}
     matrix = data.get("matrix", {}) or {}
     rows = []
-    for combo in itertools.product(*matrix.values()) if matrix else [()]:
+    # Without a matrix the defaults are one log, unless explicit logs are listed.
+    combos = itertools.product(*matrix.values()) if matrix else [] if data.get("logs") else [()]
+    for combo in combos:
         d = json.loads(json.dumps(defaults))
         for key, value in zip(matrix, combo, strict=True):
             _set(d, key, value)
@@ -126,19 +128,27 @@ def expand_manifest(data: dict[str, Any], suite: str) -> list[dict[str, Any]]:
     return rows
 
 
-def flight_spec(d: dict[str, Any]):
-    """A :class:`~bench.synth.generate.FlightSpec` from a manifest row (clear errors)."""
+def flight_spec(d: dict[str, Any], *, base_dir: Path | None = None):
+    """A :class:`~bench.synth.generate.FlightSpec` from a manifest row (clear errors).
+
+    A relative replay path is taken relative to ``base_dir`` (the manifest's folder).
+    """
     from bench.synth.generate import FlightSpec
     from bench.synth.motion import MotionParams
     from bench.synth.render import CameraParams
 
     d = dict(d)
     try:
+        if "motion" not in d:
+            raise DatasetError(f"log {d.get('name')}: no 'motion' entry")
         motion_d = dict(d.pop("motion"))
         if "replay" in motion_d or motion_d.get("kind") == "replay":
             from bench.synth.replay import ReplayParams
 
             motion_d.pop("kind", None)
+            rp = Path(str(motion_d.get("replay", ""))).expanduser()
+            if base_dir is not None and not rp.is_absolute():
+                motion_d["replay"] = str((base_dir / rp).resolve())
             motion = ReplayParams(**motion_d)
         else:
             motion = MotionParams(**motion_d)
@@ -157,7 +167,8 @@ def flight_spec(d: dict[str, Any]):
 
 def suite_specs(name: str) -> list:
     """The flight specs of suite ``name``."""
-    return [flight_spec(d) for d in expand_manifest(_load_manifest(name), name)]
+    return [flight_spec(d, base_dir=manifest_dir())
+            for d in expand_manifest(_load_manifest(name), name)]
 
 
 def _cached_key(folder: Path) -> str | None:

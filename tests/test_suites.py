@@ -121,3 +121,16 @@ def test_cli_lists_and_generates(tiny_suite: Path, capsys: pytest.CaptureFixture
     assert "generated" in out and "* line2d_low" in out
     assert main(["datasets", "generate", "nope"]) == 1
     assert "unknown suite" in capsys.readouterr().err
+
+
+def test_manifest_replay_path_is_relative_to_the_manifest(tiny_suite: Path) -> None:
+    man = Path(suites.manifest_dir())
+    rows = "\n".join(f"{i * 0.05:.2f} {0.1 * i * 0.05:.4f} 0 1 0 0 0 1" for i in range(40))
+    (man / "rec.txt").write_text(rows + "\n")
+    (man / "rp.yaml").write_text("name: rp\nlogs:\n  - {name: r, scene: mat_eval, "
+                                 "motion: {replay: rec.txt}, camera: {width: 96, height: 64, "
+                                 "fx: 200.0, fy: 200.0, cx: 48.0, cy: 32.0}}\n")
+    (spec,) = suites.suite_specs("rp")
+    assert Path(spec.motion.replay) == (man / "rec.txt").resolve()
+    (log,) = suites.suite_logs("rp", progress=False)
+    assert (log / "meta.json").is_file()

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from bench.frames import GRAVITY_WORLD_MPS2, quat_wxyz_to_matrix
+from bench.frames import GRAVITY_WORLD_MPS2
 from bench.logio import FlightLog, open_log
 from bench.synth.generate import T0_NS, FlightSpec, generate_log
 from bench.synth.motion import Motion, MotionParams
@@ -63,29 +63,26 @@ def lk_errors(log: FlightLog, motion, *, max_corners: int = 200) -> np.ndarray:
     return np.concatenate(errs) if errs else np.zeros(0)
 
 
-def imu_drift(log: FlightLog, horizon_s: float, *, n_starts: int = 8) -> np.ndarray:
-    """Position error (m) after ``horizon_s`` of IMU dead reckoning from the true state."""
-    gt = log.groundtruth
+def imu_drift(log: FlightLog, motion, horizon_s: float, *, n_starts: int = 8) -> np.ndarray:
+    """Position error (m) after ``horizon_s`` of dead reckoning with the log's (noisy) IMU,
+    started from the true state of ``motion`` and compared with its true position."""
     ti, vals = log.imu.t_ns, log.imu.values
-    t_gt = gt.t_ns
+    dt = 1e-9 * float(np.median(np.diff(ti)))
+    n = int(round(horizon_s / dt))
     out = []
-    starts = np.linspace(t_gt[0] + 1e8, t_gt[-1] - horizon_s * 1e9 - 1e8, n_starts)
-    for s in starts:
-        j = int(np.searchsorted(t_gt, s))
-        i0 = int(np.searchsorted(ti, t_gt[j]))
-        i1 = int(np.searchsorted(ti, t_gt[j] + horizon_s * 1e9))
-        R = Rotation.from_matrix(quat_wxyz_to_matrix(gt.q_world_body[j]))
-        p, v = gt.p_world_m[j].copy(), gt.v_world_mps[j].copy()
-        dt = 1e-9 * float(np.median(np.diff(ti)))
-        for k in range(i0, i1):
+    for i0 in np.linspace(100, len(ti) - n - 100, n_starts).astype(int):
+        t0 = (ti[i0] - T0_NS) * 1e-9
+        p, v, _ = (x[0] for x in motion.kinematics(np.array([t0])))
+        R = motion.rotation(np.array([t0]))[0]
+        for k in range(i0, i0 + n):
             R_n = R * Rotation.from_rotvec(0.5 * (vals[k, :3] + vals[k + 1, :3]) * dt)
             a0 = R.apply(vals[k, 3:]) + GRAVITY_WORLD_MPS2
             a1 = R_n.apply(vals[k + 1, 3:]) + GRAVITY_WORLD_MPS2
             p = p + v * dt + (2 * a0 + a1) / 6 * dt**2
             v = v + 0.5 * (a0 + a1) * dt
             R = R_n
-        jj = int(np.searchsorted(t_gt, ti[i1]))
-        out.append(np.linalg.norm(p - gt.p_world_m[jj]))
+        p_true = motion.kinematics(np.array([(ti[i0 + n] - T0_NS) * 1e-9]))[0][0]
+        out.append(np.linalg.norm(p - p_true))
     return np.asarray(out)
 
 
@@ -99,13 +96,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3.0, help="seconds per test flight")
     ap.add_argument("--skip-full", action="store_true", help="skip the 1280x800 timing")
+    ap.add_argument("--skip-lk", action="store_true", help="skip the LK table")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="synth_selfcheck_"))
     ideal = CameraParams(k1=0.0, k2=0.0, blur=False, noise=False, vignetting=False)
     rows = []
     print("| camera | light | trajectory | scene | LK median (px) | LK p90 (px) | tracks |")
     print("|---|---|---|---|---|---|---|")
-    for cam_name, cam in (("ideal", ideal), ("all effects", CameraParams())):
+    for cam_name, cam in (("ideal", ideal), ("all effects", CameraParams())) * (not args.skip_lk):
         for light in ("normal", "low"):
             if cam_name == "ideal" and light == "low":
                 continue
@@ -121,13 +119,13 @@ def main(argv: list[str] | None = None) -> int:
                  scene="mat_eval")
     log = open_log(generate_log(spec, tmp / "imu"))
     for h in (0.1, 0.5, 1.0):
-        d = imu_drift(log, h)
+        d = imu_drift(log, Motion(spec.motion), h)
         rows.append(f"| IMU dead reckoning, noisy ADIS16448, {h:.1f} s | median "
                     f"{np.median(d) * 1e3:.2f} mm, max {d.max() * 1e3:.2f} mm |")
-    gt = log.groundtruth
-    _, ir, ig = np.intersect1d(log.range.t_ns, gt.t_ns, return_indices=True)
-    Rg = quat_wxyz_to_matrix(gt.q_world_body[ig])
-    res = log.range.values[ir, 0] - gt.p_world_m[ig, 2] / Rg[:, 2, 2]
+    m = Motion(spec.motion)
+    t_r = (log.range.t_ns - T0_NS) * 1e-9
+    cos_tilt = m.rotation(t_r).apply([0.0, 0.0, 1.0])[:, 2]
+    res = log.range.values[:, 0] - m.kinematics(t_r)[0][:, 2] / cos_tilt
     rows.append(f"| range - h / cos(tilt) | mean {res.mean() * 1e3:.2f} mm, "
                 f"std {res.std() * 1e3:.2f} mm |")
     for res_name, extra in (("640x400", {}), ("1280x800", FULL)):
