@@ -15,7 +15,7 @@ from bench.synth.generate import FlightSpec, generate_log
 from bench.synth.motion import MotionParams
 from bench.synth.render import CameraParams
 
-TINY = CameraParams(width=160, height=100, fx=131.25, fy=131.25, cx=80.0, cy=50.0)
+TINY = CameraParams(width=160, height=100, fx=200.0, fy=200.0, cx=80.0, cy=50.0)
 
 
 @pytest.fixture(scope="module")

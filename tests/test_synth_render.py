@@ -14,7 +14,7 @@ from bench.synth.motion import Motion, MotionParams
 from bench.synth.render import CameraParams, MipTexture
 from bench.synth.scenes import TEXEL_M
 
-SMALL = {"width": 320, "height": 200, "fx": 262.5, "fy": 262.5, "cx": 160.0, "cy": 100.0}
+SMALL = {"width": 320, "height": 200, "fx": 400.0, "fy": 400.0, "cx": 160.0, "cy": 100.0}
 
 
 @pytest.fixture(scope="module")
