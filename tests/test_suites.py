@@ -54,6 +54,15 @@ def test_shipped_manifests_expand_as_documented() -> None:
     assert {s.scene for s in default + thesis} <= set(EVAL_SCENES)
 
 
+def test_phenomena_suite_switches_each_on_alone() -> None:
+    from bench.synth.generate import PHENOMENA
+
+    specs = suites.suite_specs("phenomena")
+    assert sorted(p for s in specs for p in s.phenomena) == sorted(PHENOMENA)
+    assert all(len(s.phenomena) <= 1 for s in specs)
+    assert len({(s.motion, s.scene, s.lighting, s.seed) for s in specs}) == 1  # same flight
+
+
 def test_train_suite_never_uses_eval_scenes() -> None:
     train = suites.suite_specs("train")
     assert {s.scene for s in train} == set(TRAIN_SCENES)
