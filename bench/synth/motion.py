@@ -1,11 +1,12 @@
-"""Flight motion: C-infinity reference trajectories and the attitude a multirotor needs.
+"""Flight motion: C3 reference trajectories and the attitude a multirotor needs.
 
 Positions, velocities and accelerations are analytic (phase jets of a smooth-step ramp
 into sinusoids), so the IMU derived from them integrates back to the poses. Attitude
 follows the dynamics: the thrust axis (body z) is ``(a_W - g_W)`` normalised, yaw is held
 or follows the heading, and a small smooth jitter (sums of sinusoids) is added to
 position and attitude, as a real hover never is still. Body rates are the exact
-derivative of that attitude (central difference of an analytic function, error ~1e-9).
+derivative of that attitude (central difference of an analytic function; error about
+2e-6 rad/s, measured against a 10x smaller step).
 """
 
 from __future__ import annotations
