@@ -31,7 +31,13 @@ def _tensors(patches: np.ndarray, labels: np.ndarray) -> tuple[torch.Tensor, tor
             torch.from_numpy(labels.astype(np.float32)))
 
 
-def _evaluate(model: FeatureScoreNet, x: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
+def _evaluate(model: FeatureScoreNet, x: torch.Tensor, y: torch.Tensor,
+              groups: np.ndarray) -> dict[str, float]:
+    """Loss, accuracy (s > 0.5), pooled AUC and the mean of per-sequence AUCs.
+
+    The per-sequence AUC is what pruning within a frame relies on (it ranks candidates
+    of one scene); the pooled one also needs scores comparable across scenes.
+    """
     from methods.ours.train import roc_auc
 
     model.eval()
@@ -39,9 +45,11 @@ def _evaluate(model: FeatureScoreNet, x: torch.Tensor, y: torch.Tensor) -> dict[
         logits = torch.cat([model.logits(x[i:i + 4096]) for i in range(0, len(x), 4096)])
     loss = float(nn.functional.binary_cross_entropy_with_logits(logits, y))
     s = torch.sigmoid(logits).numpy()
-    yn = y.numpy()
-    return {"loss": loss, "accuracy": float(((s > 0.5) == (yn > 0.5)).mean()),
-            "auc": roc_auc(yn.astype(np.uint8), s)}
+    yn = y.numpy().astype(np.uint8)
+    per = [roc_auc(yn[groups == g], s[groups == g]) for g in np.unique(groups)]
+    per = [a for a in per if np.isfinite(a)]
+    return {"loss": loss, "accuracy": float(((s > 0.5) == (yn == 1)).mean()),
+            "auc": roc_auc(yn, s), "auc_per_sequence": float(np.mean(per)) if per else np.nan}
 
 
 def fit(data: dict[str, tuple[np.ndarray, np.ndarray]], stats: dict[str, Any], sources: list,
@@ -49,8 +57,9 @@ def fit(data: dict[str, tuple[np.ndarray, np.ndarray]], stats: dict[str, Any], s
     """Train on ``data["train"]``, validate on ``data["val"]``, write weights + ONNX + JSON."""
     torch.set_num_threads(max(1, args.threads))
     torch.use_deterministic_algorithms(True)
-    xt, yt = _tensors(*data["train"])
-    xv, yv = _tensors(*data["val"])
+    xt, yt = _tensors(*data["train"][:2])
+    xv, yv = _tensors(*data["val"][:2])
+    gt, gv = data["train"][2], data["val"][2]
     digest = hashlib.sha1(data["train"][0].tobytes() + data["train"][1].tobytes()
                           + data["val"][0].tobytes()).hexdigest()
     run_key = json.dumps({"data": digest, "seed": args.seed, "epochs": args.epochs,
@@ -83,7 +92,7 @@ def fit(data: dict[str, tuple[np.ndarray, np.ndarray]], stats: dict[str, Any], s
             loss.backward()
             opt.step()
             total += float(loss.detach()) * len(b)
-        ev = _evaluate(model, xv, yv)
+        ev = _evaluate(model, xv, yv, gv)
         history.append({"epoch": epoch + 1, "train_loss": total / len(perm),
                         **{f"val_{k}": v for k, v in ev.items()}})
         ckpt_path.parent.mkdir(parents=True, exist_ok=True)
@@ -93,8 +102,9 @@ def fit(data: dict[str, tuple[np.ndarray, np.ndarray]], stats: dict[str, Any], s
         h = history[-1]
         print(f"epoch {epoch + 1}/{args.epochs}: train loss {h['train_loss']:.4f}, val loss "
               f"{h['val_loss']:.4f}, acc {h['val_accuracy']:.3f}, AUC {h['val_auc']:.3f} "
+              f"(per sequence {h['val_auc_per_sequence']:.3f}) "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    train_ev = _evaluate(model, xt, yt)
+    train_ev = _evaluate(model, xt, yt, gt)
     meta = {
         "architecture": "Conv1-16 3x3/ReLU/pool2, Conv16-32 3x3/ReLU/pool2, FC2048-64/ReLU/"
                         "drop0.2, FC64-1/sigmoid (thesis 2.6.2)",

@@ -122,8 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--val-frac", type=float, default=0.2,
                    help="fraction of sequences held out for validation")
-    p.add_argument("--max-windows", type=int, default=40,
+    p.add_argument("--max-windows", type=int, default=70,
                    help="label windows (of L+1 frames) per sequence, evenly spaced")
+    p.add_argument("--pos-per-log", type=int, default=4000,
+                   help="survivors kept per sequence when it has fewer failures (memory)")
     p.add_argument("--fb-max-px", type=float, default=LabelConf.fb_max_px,
                    help="forward-backward error bound per LK step")
     p.add_argument("--reproj-max-px", type=float, default=LabelConf.reproj_max_px,
@@ -146,29 +148,40 @@ def main(argv: list[str] | None = None) -> int:
     sources = collect_sources(args)
     cache = None if args.no_cache else args.cache
     t0 = time.perf_counter()
-    sets = []
-    for i, src in enumerate(sources):
-        sets.append(cached_labels(src, conf, cache, args.max_windows))
-        print(f"labels {i + 1}/{len(sources)} {src.name}: {len(sets[-1].labels)} patches, "
-              f"{sets[-1].labels.mean() if len(sets[-1].labels) else 0:.1%} survive",
-              flush=True)
-    rng = np.random.default_rng(args.seed)
-    order = rng.permutation(len(sources))
+    # The split depends only on the seed and the list of sequences.
+    order = np.random.default_rng([args.seed, 1]).permutation(len(sources))
     n_val = max(1, int(round(args.val_frac * len(sources))))
     split = {"val": sorted(order[:n_val].tolist()), "train": sorted(order[n_val:].tolist())}
-    data, stats = {}, {"label_conf": asdict(conf), "label_time_s": 0.0}
+    print("validation sequences: " + ", ".join(sources[i].name for i in split["val"]),
+          flush=True)
+    rng = np.random.default_rng(args.seed)
+    sets, per_source = [], []
+    for i, src in enumerate(sources):
+        ls = cached_labels(src, conf, cache, args.max_windows)
+        per_source.append({"name": src.name, "candidates": int(len(ls.labels)),
+                           "survived": int(ls.labels.sum()), "censored": ls.censored})
+        print(f"labels {i + 1}/{len(sources)} {src.name}: {len(ls.labels)} candidates, "
+              f"{ls.labels.mean() if len(ls.labels) else 0:.1%} survive", flush=True)
+        # Memory bound: keep every failure, at most max(#failures, --pos-per-log) survivors.
+        pos, neg = np.flatnonzero(ls.labels == 1), np.flatnonzero(ls.labels == 0)
+        n_pos = min(len(pos), max(len(neg), args.pos_per_log))
+        keep = np.sort(np.concatenate([neg, rng.choice(pos, n_pos, replace=False)]))
+        sets.append(LabelSet(ls.patches[keep], ls.labels[keep], ls.censored))
+    data, stats = {}, {"label_conf": asdict(conf), "per_source": per_source}
     for part, idx in split.items():
         patches = np.concatenate([sets[i].patches for i in idx])
         labels = np.concatenate([sets[i].labels for i in idx])
+        groups = np.concatenate([np.full(len(sets[i].labels), i) for i in idx])
         sel = balance(labels, rng)
         if len(sel) == 0:
             raise DatasetError(f"the {part} split has no samples of one class "
                                f"({int(labels.sum())} of {len(labels)} survive): "
                                "labels cannot be balanced")
-        data[part] = (patches[sel], labels[sel])
-        stats[part] = {"sequences": [sources[i].name for i in idx],
-                       "candidates": int(len(labels)), "survived": int(labels.sum()),
-                       "survival_rate": float(labels.mean()),
+        data[part] = (patches[sel], labels[sel], groups[sel])
+        cand = sum(per_source[i]["candidates"] for i in idx)
+        surv = sum(per_source[i]["survived"] for i in idx)
+        stats[part] = {"sequences": [sources[i].name for i in idx], "candidates": cand,
+                       "survived": surv, "survival_rate": surv / max(cand, 1),
                        "censored": int(sum(sets[i].censored for i in idx)),
                        "balanced_samples": int(len(sel))}
     stats["label_time_s"] = round(time.perf_counter() - t0, 1)
