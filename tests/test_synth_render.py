@@ -72,7 +72,9 @@ def test_low_light_lengthens_exposure_then_raises_gain(tmp_path: Path) -> None:
         spec = _spec(CameraParams(**SMALL), lighting=light)
         metas[light] = open_log(generate_log(spec, tmp_path / light)).meta["camera_exposure"]
     assert metas["normal"]["gain_median"] == 1.0
-    assert metas["low"]["exposure_ms_median"] == pytest.approx(14.0)  # at the AE's cap
+    cap_ms = CameraParams().exposure_max_s * 1e3
+    assert metas["normal"]["exposure_ms_median"] < 0.8 * cap_ms
+    assert metas["low"]["exposure_ms_median"] == pytest.approx(cap_ms)  # at the AE's cap
     assert metas["low"]["gain_median"] > 2.0
     assert metas["low"]["subframes_median"] > metas["normal"]["subframes_median"]  # more blur
 

@@ -108,8 +108,9 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
     _check(spec)
     from bench.synth import phenomena as ph
 
-    rng = np.random.default_rng(spec.seed)
-    rng_cam, rng_imu, rng_rng, rng_mc, rng_ph = rng.spawn(5)
+    # Independent streams per sensor (SeedSequence children: NumPy >= 1.17).
+    rng_cam, rng_imu, rng_rng, rng_mc, rng_ph = (
+        np.random.default_rng(child) for child in np.random.SeedSequence(spec.seed).spawn(5))
     motion = _make_motion(spec)
     cam = spec.camera
     duration = float(motion.duration_s)
