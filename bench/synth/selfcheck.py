@@ -98,11 +98,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-full", action="store_true", help="skip the 1280x800 timing")
     ap.add_argument("--skip-lk", action="store_true", help="skip the LK table")
     args = ap.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="synth_selfcheck_"))
+    with tempfile.TemporaryDirectory(prefix="synth_selfcheck_") as d:
+        _run(args, Path(d))
+    return 0
+
+
+def _run(args: argparse.Namespace, tmp: Path) -> None:
     ideal = CameraParams(k1=0.0, k2=0.0, blur=False, noise=False, vignetting=False)
     rows = []
-    print("| camera | light | trajectory | scene | LK median (px) | LK p90 (px) | tracks |")
-    print("|---|---|---|---|---|---|---|")
+    if not args.skip_lk:
+        print("| camera | light | trajectory | scene | LK median (px) | LK p90 (px) | tracks |")
+        print("|---|---|---|---|---|---|---|")
     for cam_name, cam in (("ideal", ideal), ("all effects", CameraParams())) * (not args.skip_lk):
         for light in ("normal", "low"):
             if cam_name == "ideal" and light == "low":
@@ -145,7 +151,6 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print("| check | result |\n|---|---|")
     print("\n".join(rows))
-    return 0
 
 
 if __name__ == "__main__":
