@@ -85,3 +85,22 @@ def test_bad_replay_files_are_dataset_errors(tmp_path: Path) -> None:
     bad.write_text("a b c\n")
     with pytest.raises(DatasetError, match="not a TUM"):
         read_trajectory(bad)
+
+
+def test_heading_of_an_x_up_body_frame(tmp_path: Path) -> None:
+    """EuRoC-like IMU frame (x up): the heading comes from a horizontal axis."""
+    t = np.arange(0.0, 3.0, 0.01)
+    yaw = 0.3 * t
+    # Body x = world up, body z = heading direction, body y = z x x.
+    R = np.zeros((len(t), 3, 3))
+    R[:, :, 0] = [0.0, 0.0, 1.0]
+    R[:, :, 2] = np.c_[np.cos(yaw), np.sin(yaw), np.zeros(len(t))]
+    R[:, :, 1] = np.cross(R[:, :, 2], R[:, :, 0])
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(R).as_quat()
+    f = tmp_path / "xup.txt"
+    np.savetxt(f, np.c_[t, np.zeros((len(t), 2)), np.ones(len(t)), q])
+    r = ReplayMotion(ReplayParams(str(f)))
+    tt = np.linspace(0.5, 2.5, 20)
+    assert np.allclose(np.diff(r.yaw(tt)) / np.diff(tt), 0.3, atol=0.01)

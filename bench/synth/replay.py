@@ -115,10 +115,10 @@ class ReplayMotion:
         self._vel = [s.derivative(1) for s in self._pos]
         self._acc = [s.derivative(2) for s in self._pos]
         R = Rotation.from_quat(q).as_matrix()
-        # Heading: the recorded body axis that stays most horizontal (x for FLU/FRD
-        # bodies; EuRoC's IMU frame has x up, so one of its other axes is chosen).
-        tilt = [np.abs(R[:, 2, i]).mean() for i in range(3)]
-        axis = int(np.argmin(tilt))
+        # Heading: body x when it stays mostly horizontal (FLU / FRD bodies); otherwise
+        # the more horizontal of y and z (EuRoC's IMU frame has x up).
+        tilt = [float(np.abs(R[:, 2, i]).mean()) for i in range(3)]
+        axis = 0 if tilt[0] < 0.5 else 1 + int(np.argmin(tilt[1:]))
         yaw = np.unwrap(np.arctan2(R[:, 1, axis], R[:, 0, axis]))
         self._yaw = make_smoothing_spline(t, yaw) if params.yaw == "file" else None
         _, v, _ = self.kinematics(t)
