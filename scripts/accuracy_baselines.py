@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     shifts = rng.uniform(-args.max_shift, args.max_shift, (args.trials, 2))
     methods = {"orb_lk": OrbLkEstimator(), "fpc": PhaseCorrelationEstimator(),
+               "fpc[crop=1]": PhaseCorrelationEstimator({"crop": 1.0}),
                "fpc[upsample]": PhaseCorrelationEstimator({"subpixel": "upsample"})}
     print(f"| image | {' | '.join(f'{m} RMS / max (px)' for m in methods)} |")
     print("|---|" + "---|" * len(methods))

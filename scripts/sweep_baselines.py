@@ -61,9 +61,9 @@ GRID: dict[str, dict[Any, list[Any]]] = {
     "fpc": {
         "window": ["hann", "none"],
         "subpixel": ["foroosh", "upsample"],
-        "crop": [1.0, 0.75, 0.5, 0.35],
+        "crop": [1.0, 0.75, 0.5, 0.35, 0.25, 0.2],
         "downscale": [1, 2, 4],
-        "min_peak": [0.0, 0.05, 0.1, 0.15],
+        "min_peak": [0.0, 0.05, 0.1, 0.15, 0.2],
     },
 }
 #: Off by definition of the baseline: swept for the record, never adopted.

@@ -14,6 +14,9 @@ from methods.fpc import PhaseCorrelationEstimator, phase_correlate, phasecorr
 from tests.conftest import make_tiny_log
 from tests.test_orb_lk import calib_for, crop, frame, run_pair, shifted
 
+#: The whole frame, no peak-energy threshold: the textbook configuration.
+FULL = {"crop": 1.0, "min_peak": 0.0}
+
 
 def test_surface_matches_a_float64_reference() -> None:
     # the normalised cross-power spectrum and its inverse, straight from the definition
@@ -91,7 +94,8 @@ def test_unrelated_frames_are_invalid_and_related_ones_valid() -> None:
     rng = np.random.default_rng(3)
     a = rng.integers(0, 256, (240, 320), dtype=np.uint8)
     b = rng.integers(0, 256, (240, 320), dtype=np.uint8)
-    m = run_pair(PhaseCorrelationEstimator(), a, b)
+    assert not run_pair(PhaseCorrelationEstimator(), a, b).valid
+    m = run_pair(PhaseCorrelationEstimator(FULL), a, b)
     assert not m.valid and m.diagnostics["psr"] < PhaseCorrelationEstimator.default_conf[
         "min_psr"]
     assert m.diagnostics["peak"] < 0.05
@@ -106,7 +110,7 @@ def test_spectrum_is_computed_once_per_frame(monkeypatch) -> None:
     calls = []
     real = phasecorr.spectrum
     monkeypatch.setattr(phasecorr, "spectrum", lambda *a: calls.append(1) or real(*a))
-    est = PhaseCorrelationEstimator()
+    est = PhaseCorrelationEstimator(FULL)
     est.reset(calib_for(seq[0]))
     ms = [est.process(frame(k, im)) for k, im in enumerate(seq)]
     assert len(calls) == 3  # one forward transform per frame: the previous one is reused
@@ -171,7 +175,7 @@ def test_central_crop_reduces_yaw_smear() -> None:
         M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), 1.0, 1.0)
         M[:, 2] += [1.5, -0.8]
         a, b = crop(img), crop(cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR))
-        full = run_pair(PhaseCorrelationEstimator(), a, b)
+        full = run_pair(PhaseCorrelationEstimator(FULL), a, b)
         small = run_pair(PhaseCorrelationEstimator({"crop": 0.35}), a, b)
         err_full = np.hypot(*(full.disp_px - [1.5, -0.8]))
         err_small = np.hypot(*(small.disp_px - [1.5, -0.8]))

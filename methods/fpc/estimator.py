@@ -54,10 +54,10 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         "window": "hann",  # "hann" | "none"
         "subpixel": "foroosh",  # "foroosh" | "upsample" | "integer"
         "upsample_factor": 20,  # "upsample": grid refinement, 1/px
-        "crop": 1.0,  # central fraction of each image side used (less yaw smear)
+        "crop": 0.35,  # central fraction of each image side used (less yaw smear)
         "downscale": 1,  # process at 1/downscale resolution (INTER_AREA), integer
         "min_psr": 8.0,  # validity: peak-to-sidelobe ratio at least this
-        "min_peak": 0.0,  # validity: correlation energy near the peak at least this
+        "min_peak": 0.15,  # validity: correlation energy near the peak at least this
         "sigma_k_px": 0.0,  # sigma_px = sigma_k_px / psr; 0 = report no sigma
     }
 
