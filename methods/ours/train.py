@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import DatasetError
-from methods.ours.labels import LabelConf, LabelSet, balance, euroc_reader, sequence_labels
+from methods.ours.labels import LabelConf, LabelSet, euroc_reader, sequence_labels
 
 log = logging.getLogger(__name__)
 
@@ -124,8 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fraction of sequences held out for validation")
     p.add_argument("--max-windows", type=int, default=70,
                    help="label windows (of L+1 frames) per sequence, evenly spaced")
-    p.add_argument("--pos-per-log", type=int, default=4000,
-                   help="survivors kept per sequence when it has fewer failures (memory)")
+    p.add_argument("--per-log", type=int, default=3000,
+                   help="at most this many survivors and as many failures per sequence")
     p.add_argument("--fb-max-px", type=float, default=LabelConf.fb_max_px,
                    help="forward-backward error bound per LK step")
     p.add_argument("--reproj-max-px", type=float, default=LabelConf.reproj_max_px,
@@ -162,21 +162,23 @@ def main(argv: list[str] | None = None) -> int:
                            "survived": int(ls.labels.sum()), "censored": ls.censored})
         print(f"labels {i + 1}/{len(sources)} {src.name}: {len(ls.labels)} candidates, "
               f"{ls.labels.mean() if len(ls.labels) else 0:.1%} survive", flush=True)
-        # Memory bound: keep every failure, at most max(#failures, --pos-per-log) survivors.
+        # Balanced within each sequence: equal survivors and failures, at most
+        # --per-log of each. Balancing over a pooled split instead would let the
+        # network learn which scenes fail often rather than which patches fail.
         pos, neg = np.flatnonzero(ls.labels == 1), np.flatnonzero(ls.labels == 0)
-        n_pos = min(len(pos), max(len(neg), args.pos_per_log))
-        keep = np.sort(np.concatenate([neg, rng.choice(pos, n_pos, replace=False)]))
+        n = min(len(pos), len(neg), args.per_log)
+        keep = np.sort(np.concatenate([rng.choice(pos, n, replace=False),
+                                       rng.choice(neg, n, replace=False)]))
         sets.append(LabelSet(ls.patches[keep], ls.labels[keep], ls.censored))
     data, stats = {}, {"label_conf": asdict(conf), "per_source": per_source}
     for part, idx in split.items():
         patches = np.concatenate([sets[i].patches for i in idx])
         labels = np.concatenate([sets[i].labels for i in idx])
         groups = np.concatenate([np.full(len(sets[i].labels), i) for i in idx])
-        sel = balance(labels, rng)
+        sel = np.arange(len(labels))
         if len(sel) == 0:
-            raise DatasetError(f"the {part} split has no samples of one class "
-                               f"({int(labels.sum())} of {len(labels)} survive): "
-                               "labels cannot be balanced")
+            raise DatasetError(f"the {part} split has no sequence with both survivors and "
+                               "failures: labels cannot be balanced")
         data[part] = (patches[sel], labels[sel], groups[sel])
         cand = sum(per_source[i]["candidates"] for i in idx)
         surv = sum(per_source[i]["survived"] for i in idx)
