@@ -8,7 +8,10 @@ all logs (``sqrt(sum n_i rmse_i^2 / sum n_i)``). A value is chosen only if its v
 fraction is at least 99 % of the default's (so no setting wins by refusing hard frames);
 validity thresholds are chosen by the fused (EKF) velocity RMSE instead.
 Options that the baseline keeps off by definition (keep_tracks, fb_check) are swept for
-the record and never adopted. Finally the chosen values are run together.
+the record and never adopted. A value must beat the default by more than 2 %. Finally
+the chosen values are run together and kept only if the combination is no worse than
+the defaults on both the measurement and the fused velocity RMSE. Repeat after
+updating ``default_conf`` for another round of coordinate descent.
 
 Deterministic: the methods have no randomness; a log subset (``--logs``) is drawn with
 ``--seed``. Writes ``reports/sweeps/<suite>_<method>.csv`` (one row per setting and log)
@@ -72,6 +75,9 @@ NOT_ADOPTED = {"keep_tracks", "fb_check"}
 #: valid frames only) would always favour rejecting more: they are chosen by the fused
 #: velocity RMSE instead, where a missing update costs drift.
 THRESHOLDS = {"min_peak", "min_psr"}
+#: A value replaces the default only if it beats it by more than this fraction: smaller
+#: differences are within what a different draw of flights would change.
+MARGIN = 0.02
 OUT_DIR = Path(__file__).resolve().parents[1] / "reports" / "sweeps"
 
 
@@ -145,7 +151,8 @@ def choose(summary: pd.DataFrame, method: str) -> dict[str, Any]:
             objective = "meas_vel_rmse_mps"
             cand = cand[cand.valid_frac >= 0.99 * base.valid_frac]
         best = cand.loc[cand[objective].astype(float).idxmin()]
-        chosen.update(json.loads(best.conf))
+        if float(best[objective]) < (1 - MARGIN) * float(base[objective]):
+            chosen.update(json.loads(best.conf))
     defaults = METHODS[method].default_conf
     return {k: v for k, v in chosen.items() if defaults[k] != v}
 
@@ -197,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="frames per log (0 = all)")
     ap.add_argument("--logs", type=int, default=0, help="random subset of logs (0 = all)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rechoose", action="store_true",
+                    help="re-apply the selection to the saved table (reruns only 'combined')")
     ap.add_argument("--evaluate", metavar="SUITE",
                     help="only run the current defaults on SUITE (e.g. default)")
     args = ap.parse_args(argv)
@@ -231,21 +240,28 @@ def main(argv: list[str] | None = None) -> int:
             print(markdown(df[["log", "meas_vel_rmse_mps", "vel_rmse_mps", "valid_frac",
                                "ms_per_frame"]]))
             continue
-        df = sweep(method, logs, max_frames, settings(method))
+        csv = OUT_DIR / f"{tag}_{method}.csv"
+        if args.rechoose:  # re-apply the selection to a finished sweep's table
+            df = pd.read_csv(csv)
+            df = df[df.param != "combined"]
+        else:
+            df = sweep(method, logs, max_frames, settings(method))
         summary = pooled(df)
         chosen = choose(summary, method)
         if chosen:  # the chosen values together, to confirm they combine
             both = sweep(method, logs, max_frames, [("combined", chosen)])
             df = pd.concat([df, both])
             summary = pooled(df)
-        df.to_csv(OUT_DIR / f"{tag}_{method}.csv", index=False)
+        df.to_csv(csv, index=False)
         summary.to_csv(OUT_DIR / f"{tag}_{method}_summary.csv", index=False)
         print(markdown(summary))
-        base = summary[summary.param == "default"].meas_vel_rmse_mps.iloc[0]
-        comb = summary[summary.param == "combined"].meas_vel_rmse_mps
-        if chosen and comb.iloc[0] > base:
-            print(f"{method}: the combination is worse than the defaults "
-                  f"({comb.iloc[0]:.4f} > {base:.4f} m/s): keep the defaults")
+        base = summary[summary.param == "default"].iloc[0]
+        comb = summary[summary.param == "combined"]
+        worse = [k for k in ("meas_vel_rmse_mps", "fused_vel_rmse_mps")
+                 if chosen and comb[k].iloc[0] > base[k]]
+        if worse:
+            print(f"{method}: the combination is worse than the defaults on "
+                  f"{', '.join(worse)}: keep the defaults")
             chosen = {}
         print(f"{method}: chosen defaults (changes only): {json.dumps(chosen) or '{}'}")
     return 0
