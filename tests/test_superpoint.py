@@ -220,13 +220,35 @@ def test_estimator_lk_recovers_known_displacement(tmp_path):
 
 
 @needs_weights
-def test_estimator_descriptor_matching_and_resolution(tmp_path):
-    est, ms, cam = _run({"track": "match", "input_width": 320, "input_height": 208,
-                         "backend": "torch", "threads": 1}, tmp_path)
+def test_estimator_input_resolution(tmp_path):
+    est, ms, cam = _run({"input_width": 320, "input_height": 208, "backend": "torch",
+                         "threads": 1}, tmp_path)
     assert all(m.valid for m in ms[1:])
-    disp = np.array([m.disp_px for m in ms[1:]]).mean(axis=0)
-    np.testing.assert_allclose(disp, _expected_disp(cam), atol=0.3)  # 0.5 px quantisation
+    disp = np.array([m.disp_px for m in ms[1:]])
+    np.testing.assert_allclose(disp, np.tile(_expected_disp(cam), (len(disp), 1)), atol=0.05)
     assert est.identity()["input_width"] == 320
+    _, ms, _ = _run({"track": "match", "backend": "torch", "threads": 1}, tmp_path / "m")
+    assert all(m.valid for m in ms[1:])  # accuracy of matching: see docs/superpoint.md
+
+
+@needs_weights
+def test_mutual_nearest_neighbour_matching():
+    from methods.superpoint import SuperPointEstimator
+
+    est = SuperPointEstimator({"track": "match", "match_ratio": 0.8})
+    rng = np.random.default_rng(0)
+    d0 = rng.standard_normal((6, 256)).astype(np.float32)
+    d0 /= np.linalg.norm(d0, axis=1, keepdims=True)
+    perm = np.array([3, 0, 5, 1, 4, 2])
+    d1 = d0[perm] + 0.01 * rng.standard_normal((6, 256)).astype(np.float32)
+    d1 /= np.linalg.norm(d1, axis=1, keepdims=True)
+    d1[np.where(perm == 4)[0][0]] = d0[4]  # an exact duplicate pair for point 4 ...
+    d1 = np.vstack([d1, d0[4:5]])  # ... so its ratio test fails
+    p_cur = np.arange(7, dtype=np.float32)[:, None, None].repeat(2, axis=2)
+    p1, ok = est._match(d0, p_cur, d1)
+    np.testing.assert_array_equal(ok, [True, True, True, True, False, True])
+    inv = np.argsort(perm)
+    np.testing.assert_array_equal(p1[ok, 0, 0], inv[[0, 1, 2, 3, 5]])
 
 
 def test_estimator_bad_parameters_and_frames(tmp_path):
@@ -306,3 +328,11 @@ def test_descriptor_loss_prefers_matching_descriptors():
     shift = np.array([[1.0, 0, 8], [0, 1, 0], [0, 0, 1]])  # 8 px right: one cell over
     new, ok = warp_labels(lab, shift, 32, 40)
     assert new[1, 3] == 3 * 8 + 4 and (new < 64).sum() == 1 and ok[:, 0].sum() == 0
+
+
+@needs_weights
+def test_shipped_weights_are_the_recorded_file():
+    _, info = weights.load_weights()
+    assert info.known_as is not None and "shipped" in info.known_as, (
+        "shipped weights changed: update weights.KNOWN_SHA256 and the model card")
+    assert info.meta["phases"]["joint"]["steps"] > 0

@@ -29,22 +29,22 @@ def train_textures(size: int = 768, seed: int = 0) -> list[np.ndarray]:
     return [scene_texture(name, size, seed=seed)[0] for name in TRAIN_SCENES]
 
 
-@torch.no_grad()
-def adapted_heatmap(net: SuperPointNet, img: np.ndarray, rng: np.random.Generator,
+def adapted_heatmap(heatmap_of, img: np.ndarray, rng: np.random.Generator,
                     n_warps: int) -> np.ndarray:
     """Homographic adaptation: mean of the un-warped heatmaps of ``n_warps`` warps of ``img``.
 
-    The first warp is the identity. Returns ``(H, W)`` float32.
+    ``heatmap_of``: ``(H, W)`` float32 image in [0, 1] -> ``(H, W)`` heatmap. The first warp
+    is the identity. Returns ``(H, W)`` float32.
     """
     h, w = img.shape
     Hs = [np.eye(3)] + [sample_homography(rng, h, w) for _ in range(n_warps - 1)]
-    warped = np.stack([cv2.warpPerspective(img, H, (w, h), flags=cv2.INTER_LINEAR,
-                                           borderMode=cv2.BORDER_REFLECT) for H in Hs])
-    heat, _ = net(torch.from_numpy(warped.astype(np.float32) / 255.0)[:, None])
     acc = np.zeros((h, w), np.float32)
     cnt = np.zeros((h, w), np.float32)
     ones = np.ones((h, w), np.float32)
-    for H, hm in zip(Hs, heat.numpy(), strict=True):
+    for H in Hs:
+        warped = cv2.warpPerspective(img, H, (w, h), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REFLECT)
+        hm = heatmap_of(warped.astype(np.float32) / 255.0)
         Hinv = np.linalg.inv(H)
         acc += cv2.warpPerspective(hm, Hinv, (w, h), flags=cv2.INTER_LINEAR)
         cnt += cv2.warpPerspective(ones, Hinv, (w, h), flags=cv2.INTER_NEAREST)
@@ -57,13 +57,16 @@ def pseudo_labels(net: SuperPointNet, n_images: int, *, seed: int, height: int, 
     """Phase 2: crops of training textures with their adapted keypoints, saved to ``path``."""
     if path.exists():
         return dict(np.load(path, allow_pickle=False))
+    from methods.superpoint.onnx_backend import OnnxBackend
+
+    ort = OnnxBackend(net, threads=1)  # inference only: ~4x faster than eager torch here
     rng = np.random.default_rng(seed + 17)
     t0 = time.monotonic()
     imgs = texture_crops(train_textures(texture_size, seed), n_images, rng, height, width)
     labels = np.empty((n_images, height // CELL, width // CELL), np.int64)
     counts = np.empty(n_images, np.int64)
     for i, img in enumerate(imgs):
-        heat = adapted_heatmap(net, img, rng, n_warps)
+        heat = adapted_heatmap(lambda x: ort(x)[0], img, rng, n_warps)
         kp = extract_keypoints(heat, nms_radius=4, border_px=4, threshold=threshold, top_k=top_k)
         labels[i] = shapes.cell_labels(kp.points_px, height, width)
         counts[i] = len(kp.points_px)

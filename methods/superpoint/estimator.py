@@ -50,6 +50,7 @@ class SuperPointEstimator(VelocityEstimator):
         "threads": 2,  # intra-op threads of either back-end
         "track": "lk",  # lk | match (descriptor mutual nearest neighbour)
         "match_max_dist": 0.9,  # match: largest descriptor distance (unit vectors, 0..2)
+        "match_ratio": 0.8,  # match: best / second-best distance below this (Lowe); 1 = off
         # pyramidal LK, passed to orb_lk's tracker unchanged (same defaults)
         **{k: OrbLkEstimator.default_conf[k] for k in _LK_KEYS},
         "min_tracked": 8,  # fewer tracked features -> invalid measurement
@@ -70,6 +71,7 @@ class SuperPointEstimator(VelocityEstimator):
             (c["threads"] >= 1, "threads must be >= 1"),
             (c["track"] in ("lk", "match"), "track must be lk or match"),
             (0.0 < c["match_max_dist"] <= 2.0, "match_max_dist must be in (0, 2]"),
+            (0.0 < c["match_ratio"] <= 1.0, "match_ratio must be in (0, 1]"),
             (c["min_tracked"] >= 1, "min_tracked must be >= 1"),
         ]
         for ok, msg in checks:
@@ -157,8 +159,11 @@ class SuperPointEstimator(VelocityEstimator):
             return p1, np.zeros(n0, bool)
         dist = np.sqrt(np.clip(2.0 - 2.0 * d0 @ d1.T, 0.0, None))  # unit vectors
         nn01, nn10 = dist.argmin(axis=1), dist.argmin(axis=0)
-        ok = nn10[nn01] == np.arange(n0)
-        ok &= dist[np.arange(n0), nn01] <= self.conf["match_max_dist"]
+        best = dist[np.arange(n0), nn01]
+        ok = (nn10[nn01] == np.arange(n0)) & (best <= self.conf["match_max_dist"])
+        if self.conf["match_ratio"] < 1.0 and dist.shape[1] > 1:
+            second = np.partition(dist, 1, axis=1)[:, 1]
+            ok &= best < self.conf["match_ratio"] * second
         p1[:, 0] = p_cur[nn01, 0]
         return p1, ok
 

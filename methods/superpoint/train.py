@@ -36,8 +36,11 @@ DEFAULT_WORK = Path("build/superpoint_train")
 SHIPPED = Path(__file__).parent / "weights" / "superpoint_ofbench_v1.pt"
 
 
+CL = torch.channels_last  # ~25 % faster convolutions on the CPU (oneDNN) than NCHW
+
+
 def _to_tensor(imgs: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(imgs.astype(np.float32) / 255.0)[:, None]
+    return torch.from_numpy(imgs.astype(np.float32) / 255.0)[:, None].contiguous(memory_format=CL)
 
 
 def _ckpt(work: Path, phase: str) -> Path:
@@ -82,7 +85,7 @@ def train_magicpoint(args: argparse.Namespace) -> SuperPointNet:
         net.convPb.bn.bias[-1] = float(np.log(0.98 / (0.02 / 64)))
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     meta = _load(args.work, "magicpoint", net, opt)
-    net.train()
+    net.to(memory_format=CL).train()
     t_last, t0 = time.monotonic(), time.monotonic() - meta["elapsed_s"]
     while meta["step"] < args.mp_steps:
         step = meta["step"]
@@ -101,7 +104,7 @@ def train_magicpoint(args: argparse.Namespace) -> SuperPointNet:
             t_last = now
             log.info("magicpoint step %d loss(last 50) %.4f  %.0f s", meta["step"],
                      np.mean(meta["losses"][-50:]), meta["elapsed_s"])
-    return net.eval()
+    return net.to(memory_format=torch.contiguous_format).eval()
 
 
 def train_joint(args: argparse.Namespace, net: SuperPointNet, data: dict) -> SuperPointNet:
@@ -110,14 +113,14 @@ def train_joint(args: argparse.Namespace, net: SuperPointNet, data: dict) -> Sup
 
     opt = torch.optim.Adam(net.parameters(), lr=args.joint_lr)
     meta = _load(args.work, "joint", net, opt)
-    net.train()
+    net.to(memory_format=CL).train()
     t_last, t0 = time.monotonic(), time.monotonic() - meta["elapsed_s"]
     meta.setdefault("det_losses", [])
     meta.setdefault("desc_losses", [])
     while meta["step"] < args.joint_steps:
         step = meta["step"]
         a, b, la, lb, vb, H = joint_batch(data, step, args.seed, args.joint_batch)
-        feat = net.encode(torch.cat([a, b]))
+        feat = net.encode(torch.cat([a, b]).contiguous(memory_format=CL))
         fa, fb = feat.chunk(2)
         det = detector_loss(net, fa, la) + detector_loss(net, fb, lb, vb)
         desc = descriptor_loss(net.descriptors(fa), net.descriptors(fb), H, vb)
@@ -137,7 +140,7 @@ def train_joint(args: argparse.Namespace, net: SuperPointNet, data: dict) -> Sup
             log.info("joint step %d det %.4f desc %.4f  %.0f s", meta["step"],
                      np.mean(meta["det_losses"][-50:]), np.mean(meta["desc_losses"][-50:]),
                      meta["elapsed_s"])
-    return net.eval()
+    return net.to(memory_format=torch.contiguous_format).eval()
 
 
 def _phase_net(args: argparse.Namespace, phase: str) -> SuperPointNet:

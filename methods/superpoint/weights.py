@@ -33,6 +33,8 @@ _HEADS = {"detector": ("convPa", "convPb"), "descriptor": ("convDa", "convDb")}
 #: SHA-256 of weight files we can name. The Magic Leap hash is the one published for
 #: ``superpoint_v1.pth`` by a third party (not re-checked here: the file is not shipped).
 KNOWN_SHA256: dict[str, str] = {
+    "1cfc143f0651638d570e22e87b900854d8f81e028321666af9516dd542ea8570":
+        "ofbench superpoint_ofbench_v1.pt (shipped)",
     "52b6708629640ca883673b5d5c097c4ddad37d8048b33f09c8ca0d69db12c40e":
         "magicleap superpoint_v1.pth",
 }
