@@ -40,7 +40,7 @@ class CnnPrunedOrbEstimator(VelocityEstimator):
         "min_tracked": 8,
         # Adaptive threshold (Algorithm 1); defaults chosen on the train suite (docs/ours.md).
         "tau0": 0.5,
-        "n_target": 150,
+        "n_target": 50,
         "alpha": 2e-4,
         "tau_min": 0.5,
         "tau_max": 0.8,
