@@ -267,7 +267,8 @@ def test_trainer_smoke_and_export_roundtrip(tmp_path):
     from methods.superpoint.train import main
 
     out = tmp_path / "w.pt"
-    rc = main(["--work", str(tmp_path / "work"), "--mp-steps", "2", "--batch", "2",
+    rc = main(["--work", str(tmp_path / "work"), "--phases", "magicpoint", "--mp-steps", "2",
+               "--batch", "2",
                "--height", "64", "--width", "64", "--export", str(out)])
     assert rc == 0
     net, info = weights.load_weights(out)

@@ -11,7 +11,8 @@ Phases (each resumable from its checkpoint in ``--work``):
    both images, SuperPoint's descriptor hinge loss between them.
 
 Every step's data comes from ``seed`` and the step number, so a resumed run reproduces an
-uninterrupted one. ``--export`` writes the shipped weights file.
+uninterrupted one. The defaults are the recipe of the shipped weights (MODEL_CARD.md);
+the result goes to ``--export`` (default ``WORK/superpoint_ofbench_v1.pt``).
 """
 
 from __future__ import annotations
@@ -157,28 +158,29 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="bench train superpoint", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", type=Path, default=DEFAULT_WORK, help="checkpoint folder")
-    p.add_argument("--phases", default="magicpoint",
+    p.add_argument("--phases", default="magicpoint,adapt,joint",
                    help="comma list of magicpoint,adapt,joint (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--height", type=int, default=120)
     p.add_argument("--width", type=int, default=160)
     p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--mp-steps", type=int, default=2000, help="MagicPoint steps")
-    p.add_argument("--adapt-images", type=int, default=480, help="adaptation crops")
+    p.add_argument("--mp-steps", type=int, default=807, help="MagicPoint steps")
+    p.add_argument("--adapt-images", type=int, default=960, help="adaptation crops")
     p.add_argument("--texture-size", type=int, default=768, help="training texture side, px")
-    p.add_argument("--adapt-warps", type=int, default=16, help="homographies per crop")
+    p.add_argument("--adapt-warps", type=int, default=12, help="homographies per crop")
     p.add_argument("--adapt-threshold", type=float, default=0.015)
     p.add_argument("--adapt-top-k", type=int, default=150)
-    p.add_argument("--joint-steps", type=int, default=600)
+    p.add_argument("--joint-steps", type=int, default=400)
     p.add_argument("--joint-batch", type=int, default=4, help="image pairs per step")
     p.add_argument("--joint-lr", type=float, default=3e-4)
     p.add_argument("--lambda-desc", type=float, default=1.0, help="descriptor loss weight")
-    p.add_argument("--ckpt-s", type=float, default=120.0, help="checkpoint every N seconds")
+    p.add_argument("--ckpt-s", type=float, default=60.0, help="checkpoint every N seconds")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--half", action="store_true", help="export float16 tensors")
     p.add_argument("--export", type=Path, default=None,
-                   help=f"write the final weights here (shipped file: {SHIPPED})")
+                   help="write the final weights here (default: WORK/superpoint_ofbench_v1.pt; "
+                   f"the shipped file is {SHIPPED})")
     return p
 
 
@@ -211,8 +213,7 @@ def main(argv: list[str]) -> int:
         joint_init = _ckpt(args.work, "joint").exists()
         net = train_joint(args, SuperPointNet(batch_norm=True) if joint_init
                           else _phase_net(args, "magicpoint"), data)
-    if args.export is not None:
-        export(args, net or _phase_net(args, "joint" if "joint" in phases else "magicpoint"))
+    export(args, net or _phase_net(args, "joint" if "joint" in phases else "magicpoint"))
     return 0
 
 
@@ -228,5 +229,6 @@ def export(args: argparse.Namespace, net: SuperPointNet) -> None:
             record[phase] = {"steps": m["step"], "elapsed_s": round(m["elapsed_s"], 1)}
     meta = {"trained_by": "bench train superpoint", "seed": args.seed,
             "crop": [args.height, args.width], "phases": record}
-    sha = save_ofbench(net, args.export, meta, half=args.half)
-    log.info("exported %s sha256 %s", args.export, sha)
+    path = args.export or args.work / SHIPPED.name
+    sha = save_ofbench(net, path, meta, half=args.half)
+    log.info("exported %s sha256 %s", path, sha)
