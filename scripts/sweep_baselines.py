@@ -69,6 +69,17 @@ GRID: dict[str, dict[Any, list[Any]]] = {
         "min_peak": [0.0, 0.05, 0.1, 0.15, 0.2],
     },
 }
+#: Round 2 (around the round-1 choices, narrower): ``--round 2``.
+GRID2: dict[str, dict[Any, list[Any]]] = {
+    "orb_lk": {
+        "n_features": [500, 1000, 2000, 3000],
+        "fast_threshold": [5, 10, 20],
+        "n_levels": [1, 3],
+        "lk_window": [21, 31, 41],
+        "lk_levels": [1, 2, 3],
+    },
+    "fpc": GRID["fpc"],
+}
 #: Off by definition of the baseline: swept for the record, never adopted.
 NOT_ADOPTED = {"keep_tracks", "fb_check"}
 #: Validity thresholds trade measurements for quality, so the measurement RMSE (over
@@ -81,11 +92,12 @@ MARGIN = 0.02
 OUT_DIR = Path(__file__).resolve().parents[1] / "reports" / "sweeps"
 
 
-def settings(method: str) -> list[tuple[str, dict[str, Any]]]:
+def settings(method: str, grid: dict[str, dict[Any, list[Any]]] = GRID
+             ) -> list[tuple[str, dict[str, Any]]]:
     """``(parameter label, overrides)`` for every one-at-a-time setting, default first."""
     out: list[tuple[str, dict[str, Any]]] = [("default", {})]
     defaults = METHODS[method].default_conf
-    for key, values in GRID[method].items():
+    for key, values in grid[method].items():
         keys = key if isinstance(key, tuple) else (key,)
         label = "+".join(keys)
         for value in values:
@@ -204,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="frames per log (0 = all)")
     ap.add_argument("--logs", type=int, default=0, help="random subset of logs (0 = all)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--round", type=int, default=1, choices=(1, 2),
+                    help="which grid (2: narrower, around the round-1 choices)")
     ap.add_argument("--rechoose", action="store_true",
                     help="re-apply the selection to the saved table (reruns only 'combined')")
     ap.add_argument("--evaluate", metavar="SUITE",
@@ -223,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
         rng = np.random.default_rng(args.seed)
         logs = sorted(rng.choice(logs, size=min(args.logs, len(logs)), replace=False))
     OUT_DIR.mkdir(parents=True, exist_ok=True)
-    tag = suite if not args.evaluate else f"eval_{suite}"
+    tag = (suite if args.round == 1 else f"{suite}_round2") if not args.evaluate \
+        else f"eval_{suite}"
     meta = {"suite": suite, "logs": [p.name for p in logs], "max_frames": max_frames,
             "seed": args.seed, **provenance()}
     (OUT_DIR / f"{tag}_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -245,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
             df = pd.read_csv(csv)
             df = df[df.param != "combined"]
         else:
-            df = sweep(method, logs, max_frames, settings(method))
+            df = sweep(method, logs, max_frames,
+                       settings(method, GRID2 if args.round == 2 else GRID))
         summary = pooled(df)
         chosen = choose(summary, method)
         if chosen:  # the chosen values together, to confirm they combine
@@ -257,8 +273,11 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown(summary))
         base = summary[summary.param == "default"].iloc[0]
         comb = summary[summary.param == "combined"]
-        worse = [k for k in ("meas_vel_rmse_mps", "fused_vel_rmse_mps")
-                 if chosen and comb[k].iloc[0] > base[k]]
+        # the fused RMSE spans the whole log: with a frame subset its tail is IMU-only
+        # coasting, which amplifies small bias differences, so it only counts on full logs
+        checks = ("meas_vel_rmse_mps",) + (("fused_vel_rmse_mps",) if max_frames is None
+                                           else ())
+        worse = [k for k in checks if chosen and comb[k].iloc[0] > base[k]]
         if worse:
             print(f"{method}: the combination is worse than the defaults on "
                   f"{', '.join(worse)}: keep the defaults")
