@@ -92,14 +92,17 @@ def orb_lk_stages(pair, conf) -> dict[str, Callable[[int], object]]:
 
 
 def fpc_stages(pair, conf) -> dict[str, Callable[[int], object]]:
-    h, w = pair[0].shape
+    # the same central crop as the estimator (downscale not timed here: keep it 1)
+    h0, w0 = pair[0].shape
+    h, w = int(h0 * conf["crop"]), int(w0 * conf["crop"])
+    y0, x0 = (h0 - h) // 2, (w0 - w) // 2
+    pair = [im[y0:y0 + h, x0:x0 + w] for im in pair]
     win = cv2.createHanningWindow((w, h), cv2.CV_32F)
     wsum = float(win.sum(dtype=np.float64))
 
     def window(i: int) -> np.ndarray:
         f = pair[i % 2].astype(np.float32) * win
-        f -= np.float32(f.sum(dtype=np.float64) / wsum) * win
-        return f
+        return cv2.scaleAdd(win, -float(f.sum(dtype=np.float64)) / wsum, f)
 
     fw = [window(k) for k in (0, 1)]
     F = [sfft.rfft2(x, workers=1) for x in fw]
@@ -154,11 +157,13 @@ def main(argv: list[str] | None = None) -> int:
         w, h = (int(x) for x in size.split("x"))
         pair = frames(w, h)
         print(f"{w}x{h}")
-        for est, stages in ((OrbLkEstimator(), orb_lk_stages), (PhaseCorrelationEstimator(),
-                                                                 fpc_stages)):
+        for est, stages in ((OrbLkEstimator(), orb_lk_stages),
+                            (PhaseCorrelationEstimator(), fpc_stages),
+                            (PhaseCorrelationEstimator({"crop": 1.0}), fpc_stages)):
             res = interleaved({"process": process_timer(est, pair), **stages(pair, est.conf)},
                               args.repeats)
-            report(est.name, res.pop("process"), res)
+            diff = {k: v for k, v in est.conf.items() if est.default_conf[k] != v}
+            report(f"{est.name}{diff or ''}", res.pop("process"), res)
         print("  forward FFT candidates:")
         for k, (m, iqr, lo) in interleaved(fft_candidates(pair), args.repeats).items():
             print(f"    {k:<26} {m:8.3f} ms (IQR {iqr:.3f}, min {lo:.3f})")

@@ -80,12 +80,14 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         self._F_prev: np.ndarray | None = None
         self._shape: tuple[int, int] | None = None
         self._window: np.ndarray | None = None
+        self._window_sum: float | None = None
 
     def reset(self, calib: CameraCalib) -> None:
         super().reset(calib)
         self._F_prev = None
         self._shape = None
         self._window = None
+        self._window_sum = None
 
     def _prepare(self, image: np.ndarray) -> np.ndarray:
         """The central ``crop`` of ``image`` at 1/``downscale`` resolution.
@@ -113,7 +115,8 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         img = self._prepare(frame.image)
         if self._window is None and self.conf["window"] == "hann":
             self._window = phasecorr.hann_window(img.shape)
-        F_cur = phasecorr.spectrum(img, self._window)
+            self._window_sum = float(self._window.sum(dtype=np.float64))
+        F_cur = phasecorr.spectrum(img, self._window, self._window_sum)
         F_prev, self._F_prev = self._F_prev, F_cur
         if F_prev is None:
             self._shape = frame.image.shape

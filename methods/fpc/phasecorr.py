@@ -50,12 +50,14 @@ def hann_window(shape: tuple[int, int]) -> np.ndarray:
     return cv2.createHanningWindow((w, h), cv2.CV_32F)
 
 
-def spectrum(image: np.ndarray, window: np.ndarray | None) -> np.ndarray:
+def spectrum(image: np.ndarray, window: np.ndarray | None,
+             window_sum: float | None = None) -> np.ndarray:
     """Real FFT of the mean-removed, windowed image.
 
     Args:
         image: ``(H, W)`` grayscale, any real dtype.
         window: ``(H, W)`` float32 window, or None for none.
+        window_sum: ``window.sum()`` if the caller caches it (saves one pass).
 
     Returns:
         ``(H, W // 2 + 1)`` complex64 half spectrum.
@@ -65,8 +67,9 @@ def spectrum(image: np.ndarray, window: np.ndarray | None) -> np.ndarray:
         f = f - np.float32(f.mean(dtype=np.float64))  # a float64 scalar would upcast f
     else:
         f = f * window
+        ws = float(window.sum(dtype=np.float64)) if window_sum is None else window_sum
         # remove the windowed mean: (f - m) w has zero DC and no window "ghost" peak at 0
-        f -= np.float32(f.sum(dtype=np.float64) / window.sum(dtype=np.float64)) * window
+        f = cv2.scaleAdd(window, -float(f.sum(dtype=np.float64)) / ws, f)
     return sfft.rfft2(f, workers=1)
 
 
