@@ -331,3 +331,14 @@ def test_reprojection_check_rejects_features_that_do_not_move_with_the_floor():
     assert no_gt.labels[no_gt.points_px[:, 0] > 160].mean() > 0.9  # FB alone keeps them
     assert with_gt.labels[on_blob].mean() < 0.1
     assert with_gt.labels[with_gt.points_px[:, 0] < 130].mean() > 0.9
+
+
+def test_timing_script_writes_a_trace(tmp_path: Path, capsys):
+    from methods.ours.timing import main as timing_main
+
+    path = make_tiny_log(tmp_path, n_frames=6)
+    assert timing_main([str(path), "--csv", str(tmp_path / "t.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "ratio" in out and "cnn" in out
+    rows = (tmp_path / "t.csv").read_text().splitlines()
+    assert rows[0] == "frame,t_ns,n_detected,n_selected,n_tracked,tau" and len(rows) == 6
