@@ -15,7 +15,7 @@ from bench.errors import BenchError, DatasetError, ParameterError
 from bench.frames import R_BODY_CAMERA_THESIS
 from bench.logio import open_log
 from methods.ours import CnnPrunedOrbEstimator
-from methods.ours.labels import LabelConf, balance, euroc_reader, sequence_labels, window_labels
+from methods.ours.labels import LabelConf, euroc_reader, sequence_labels, window_labels
 from methods.ours.model import (
     N_PARAMS,
     FeatureScoreNet,
@@ -180,12 +180,10 @@ def test_tracks_leaving_the_image_are_censored():
     assert ls.censored > 0 and ls.labels.mean() > 0.8
 
 
-def test_sequence_labels_balance_and_euroc_reader(tmp_path: Path):
+def test_sequence_labels_and_euroc_reader(tmp_path: Path):
     frames = _sequence(14)
     ls = sequence_labels(lambda i: frames[i], len(frames), LabelConf(stride=4))
-    assert 0.2 < ls.labels.mean() < 0.9
-    idx = balance(ls.labels, np.random.default_rng(0))
-    assert ls.labels[idx].mean() == 0.5
+    assert 0.2 < ls.labels.mean() < 0.9 and len(ls.points_px) == len(ls.labels)
     cam = _write_euroc(tmp_path / "seq", frames)
     read, n, name = euroc_reader(tmp_path / "seq")
     assert n == 14 and name == "seq" and read(0).shape == frames[0].shape
@@ -228,7 +226,8 @@ def test_estimator_without_pruning_equals_orb_lk(tmp_path: Path):
     save_weights(FeatureScoreNet().eval(), tmp_path / "w.pt", {})
     path = make_tiny_log(tmp_path)
     keep_all = {"weights": str(tmp_path / "w.pt"), "tau0": 0.0, "tau_min": 0.0, "tau_max": 0.0}
-    ours, base = _run(CnnPrunedOrbEstimator(keep_all), path), _run(OrbLkEstimator(), path)
+    ours, base = (_run(CnnPrunedOrbEstimator(keep_all), path),
+                  _run(OrbLkEstimator({"n_features": 500}), path))
     assert not ours[0].valid and ours[0].diagnostics["tau"] == 0.0
     for a, b in zip(ours[1:], base[1:], strict=True):
         assert a.valid and b.valid and a.n_detected == b.n_detected == a.n_selected

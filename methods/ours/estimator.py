@@ -3,8 +3,8 @@
 Per frame (thesis 2.5-2.8): ORB candidates in the previous frame -> normalised 32x32
 patches -> CNN scores ``s_i`` -> keep ``s_i > tau_k`` -> pyramidal LK into the current
 frame -> mean displacement (eq. 15); then ``tau_{k+1}`` from the number kept
-(Algorithm 1). ORB and LK use orb_lk's defaults, so the only difference from the
-baseline is the pruning.
+(Algorithm 1). ORB and LK use orb_lk's settings (ORB with 500 candidates rather than
+orb_lk's 2000, for the CNN's cost).
 """
 
 from __future__ import annotations
@@ -27,16 +27,18 @@ class CnnPrunedOrbEstimator(VelocityEstimator):
     description = ("ORB candidates pruned by a 136k-parameter CNN with an adaptive "
                    "threshold, then LK (the thesis's method)")
     default_conf = {
-        # ORB candidates: orb_lk's detector, so ours prunes exactly the baseline's features.
+        # ORB candidates: orb_lk's detector settings, but 500 candidates instead of its
+        # 2000: the CNN costs ~28 us per patch (one core), so 2000 would add ~55 ms/frame.
         "n_features": 500,
-        "fast_threshold": 20,
-        "scale_factor": 1.2,
-        "n_levels": 8,
+        "fast_threshold": 10,
+        "scale_factor": 1.4,
+        "n_levels": 1,
         # LK: orb_lk's defaults.
-        "lk_window": 21,
-        "lk_levels": 3,
-        "lk_max_iter": 30,
-        "lk_eps": 0.01,
+        "lk_window": 31,
+        "lk_levels": 2,
+        "lk_max_iter": 10,
+        "lk_eps": 0.03,
+        "lk_min_eig": 1e-4,
         "min_tracked": 8,
         # Adaptive threshold (Algorithm 1); defaults chosen on the train suite (docs/ours.md).
         "tau0": 0.5,
@@ -64,6 +66,7 @@ class CnnPrunedOrbEstimator(VelocityEstimator):
             "maxLevel": c["lk_levels"],
             "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
                          c["lk_max_iter"], c["lk_eps"]),
+            "minEigThreshold": c["lk_min_eig"],
         }
         self._thr = AdaptiveThreshold(tau0=c["tau0"], n_target=c["n_target"], alpha=c["alpha"],
                                       tau_min=c["tau_min"], tau_max=c["tau_max"])

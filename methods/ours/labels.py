@@ -163,14 +163,6 @@ def sequence_labels(read: Callable[[int], np.ndarray], n_frames: int, conf: Labe
                     np.concatenate([q.points_px for q in parts]))
 
 
-def balance(labels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Indices of a class-balanced subset: the majority class subsampled to the minority."""
-    pos, neg = np.flatnonzero(labels == 1), np.flatnonzero(labels == 0)
-    n = min(len(pos), len(neg))
-    return np.sort(np.concatenate([rng.choice(pos, n, replace=False),
-                                   rng.choice(neg, n, replace=False)]))
-
-
 def euroc_reader(root: str | Path) -> tuple[Callable[[int], np.ndarray], int, str]:
     """Frame reader of an EuRoC-format sequence (``mav0/cam0/data.csv`` + ``data/*.png``).
 
