@@ -18,6 +18,9 @@ def _filter():
 
 
 N_IMU_PER_FRAME = 33  # 1 kHz IMU, 30 Hz camera
+# Sub-millisecond rounds: their normalised ratio spread up to 1.37x between identical runs
+# on the shared machine (the reference op's 1.04x), so the guard gives them more room.
+MICRO_GUARD_THRESHOLD = 1.75
 
 
 def test_ekf_propagate_frame(benchmark, perf) -> None:
@@ -39,7 +42,8 @@ def test_ekf_propagate_frame(benchmark, perf) -> None:
 
     benchmark.group = "backend:ekf"
     perf.run(benchmark, step, "micro", backend="numpy", state_dim=15,
-             n_imu=N_IMU_PER_FRAME, propagation="batch" if batched else "loop")
+             n_imu=N_IMU_PER_FRAME, propagation="batch" if batched else "loop",
+             guard_threshold=MICRO_GUARD_THRESHOLD)
 
 
 def test_ekf_camera_update(benchmark, perf) -> None:
@@ -57,7 +61,8 @@ def test_ekf_camera_update(benchmark, perf) -> None:
         ekf.update(z - hx, H, R)
 
     benchmark.group = "backend:ekf"
-    perf.run(benchmark, update, "micro", backend="numpy", state_dim=15, meas_dim=2)
+    perf.run(benchmark, update, "micro", backend="numpy", state_dim=15, meas_dim=2,
+             guard_threshold=MICRO_GUARD_THRESHOLD)
 
 
 @pytest.fixture(scope="module")
