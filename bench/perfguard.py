@@ -11,7 +11,7 @@ the baseline or from the run is reported, never failed.
 
 Recording side: :func:`make_reference_op`, :func:`benchmark_with_reference`.
 Reading side: :func:`load_run`, :func:`combine`, :func:`make_baseline`,
-:func:`load_baseline`, :func:`compare`, :func:`format_table`.
+:func:`load_baseline`, :func:`compare` (tables: :mod:`bench.cli.perf_cmd`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import datetime as _dt
 import json
 import math
 import time
-from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -380,51 +379,3 @@ def _incomparable(c: Combined, b: dict[str, Any]) -> str:
 
 def regressions(rows: Sequence[Row]) -> list[Row]:
     return [r for r in rows if r.status == "REGRESSION"]
-
-
-def _fmt(x: float | None, spec: str) -> str:
-    return "-" if x is None or not math.isfinite(x) else format(x, spec)
-
-
-def format_table(rows: Sequence[Row], *, threshold: float = DEFAULT_THRESHOLD) -> str:
-    """A fixed-width table plus a one-line summary (what CI prints)."""
-    head = ("benchmark", "group", "median ms", "IQR ms", "ref ms", "norm", "base", "change",
-            "status")
-    body = [(r.key, r.group or "-", _fmt(r.median_ms, ".3f"), _fmt(r.iqr_ms, ".3f"),
-             _fmt(r.ref_ms, ".3f"), _fmt(r.norm, ".3f"), _fmt(r.base_norm, ".3f"),
-             "-" if r.change is None else f"x{r.change:.2f}",
-             r.status + (f" ({r.note})" if r.note else "")) for r in rows]
-    widths = [max(len(h), *(len(line[i]) for line in body)) if body else len(h)
-              for i, h in enumerate(head)]
-    lines = ["  ".join(c.ljust(w) if i in (0, 1, 8) else c.rjust(w)
-                       for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
-             for cells in (head, *body)]
-    lines.insert(1, "-" * len(lines[0]))
-    summary = ", ".join(f"{n} {s}" for s, n in sorted(Counter(r.status for r in rows).items()))
-    lines.append(f"norm = median / reference-op median (same rounds); change = norm / "
-                 f"baseline norm; fails above x{threshold:.2f}. {summary or 'no benchmarks'}")
-    return "\n".join(lines)
-
-
-def _where(machine_info: dict[str, Any], commit_info: dict[str, Any]) -> str:
-    ofb = machine_info.get("ofbench") or {}
-    cpu = ofb.get("cpu") or (machine_info.get("cpu") or {}).get("brand_raw") or "?"
-    commit = str(commit_info.get("id") or ofb.get("git_commit") or "?")[:12]
-    return (f"{cpu} ({ofb.get('cpu_count', '?')} cpus), commit {commit}"
-            f"{'-dirty' if commit_info.get('dirty') else ''}")
-
-
-def format_context(runs: Sequence[Run], baseline: dict[str, Any]) -> str:
-    """Two lines naming the machines and commits of the run(s) and of the baseline."""
-    first = baseline.get("runs") or [{}]
-    return (f"run:      {len(runs)} file(s), {_where(runs[0].machine_info, runs[0].commit_info)}"
-            f"\nbaseline: {len(first)} run(s), "
-            f"{_where(first[0].get('machine_info') or {}, first[0].get('commit_info') or {})}, "
-            f"created {baseline.get('created', '?')}")
-
-
-def format_run(current: dict[str, Combined]) -> str:
-    """The table without a baseline (``bench perf show``)."""
-    rows = [Row(c.key, c.group, "", median_ms=c.median_s * 1e3, iqr_ms=c.iqr_s * 1e3,
-                ref_ms=c.ref_median_s * 1e3, norm=c.norm) for c in current.values()]
-    return "\n".join(format_table(rows).splitlines()[:-1])

@@ -8,8 +8,15 @@ files are merged benchmark by benchmark (median), e.g. the A runs of an interlea
 
 from __future__ import annotations
 
+import math
 import sys
+from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # bench.perfguard imports numpy; the parser must stay light
+    from bench import perfguard as pg
 
 EXIT_REGRESSION = 4
 # Copies of bench.perfguard's defaults (that module imports numpy; the parser must not).
@@ -59,8 +66,8 @@ def run_compare(args) -> int:
     runs = [pg.load_run(p) for p in args.runs]
     baseline = pg.load_baseline(args.baseline)
     rows = pg.compare(pg.combine(runs), baseline, threshold=args.threshold)
-    print(pg.format_context(runs, baseline))
-    print(pg.format_table(rows, threshold=args.threshold))
+    print(format_context(runs, baseline))
+    print(format_table(rows, threshold=args.threshold))
     bad = pg.regressions(rows)
     if bad:
         print(f"bench perf: {len(bad)} regression(s) above x{args.threshold:.2f}: "
@@ -83,5 +90,55 @@ def run_update(args) -> int:
 def run_show(args) -> int:
     from bench import perfguard as pg
 
-    print(pg.format_run(pg.combine([pg.load_run(p) for p in args.runs])))
+    print(format_run(pg.combine([pg.load_run(p) for p in args.runs])))
     return 0
+
+
+def _fmt(x: float | None, spec: str) -> str:
+    return "-" if x is None or not math.isfinite(x) else format(x, spec)
+
+
+def format_table(rows: Sequence[pg.Row], *, threshold: float = DEFAULT_THRESHOLD) -> str:
+    """A fixed-width table plus a one-line summary (what CI prints)."""
+    head = ("benchmark", "group", "median ms", "IQR ms", "ref ms", "norm", "base", "change",
+            "status")
+    body = [(r.key, r.group or "-", _fmt(r.median_ms, ".3f"), _fmt(r.iqr_ms, ".3f"),
+             _fmt(r.ref_ms, ".3f"), _fmt(r.norm, ".3f"), _fmt(r.base_norm, ".3f"),
+             "-" if r.change is None else f"x{r.change:.2f}",
+             r.status + (f" ({r.note})" if r.note else "")) for r in rows]
+    widths = [max(len(h), *(len(line[i]) for line in body)) if body else len(h)
+              for i, h in enumerate(head)]
+    lines = ["  ".join(c.ljust(w) if i in (0, 1, 8) else c.rjust(w)
+                       for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+             for cells in (head, *body)]
+    lines.insert(1, "-" * len(lines[0]))
+    summary = ", ".join(f"{n} {s}" for s, n in sorted(Counter(r.status for r in rows).items()))
+    lines.append(f"norm = median / reference-op median (same rounds); change = norm / "
+                 f"baseline norm; fails above x{threshold:.2f}. {summary or 'no benchmarks'}")
+    return "\n".join(lines)
+
+
+def _where(machine_info: dict[str, Any], commit_info: dict[str, Any]) -> str:
+    ofb = machine_info.get("ofbench") or {}
+    cpu = ofb.get("cpu") or (machine_info.get("cpu") or {}).get("brand_raw") or "?"
+    commit = str(commit_info.get("id") or ofb.get("git_commit") or "?")[:12]
+    return (f"{cpu} ({ofb.get('cpu_count', '?')} cpus), commit {commit}"
+            f"{'-dirty' if commit_info.get('dirty') else ''}")
+
+
+def format_context(runs: Sequence[pg.Run], baseline: dict[str, Any]) -> str:
+    """Two lines naming the machines and commits of the run(s) and of the baseline."""
+    first = baseline.get("runs") or [{}]
+    return (f"run:      {len(runs)} file(s), {_where(runs[0].machine_info, runs[0].commit_info)}"
+            f"\nbaseline: {len(first)} run(s), "
+            f"{_where(first[0].get('machine_info') or {}, first[0].get('commit_info') or {})}, "
+            f"created {baseline.get('created', '?')}")
+
+
+def format_run(current: dict[str, pg.Combined]) -> str:
+    """The table without a baseline (``bench perf show``)."""
+    from bench.perfguard import Row
+
+    rows = [Row(c.key, c.group, "", median_ms=c.median_s * 1e3, iqr_ms=c.iqr_s * 1e3,
+                ref_ms=c.ref_median_s * 1e3, norm=c.norm) for c in current.values()]
+    return "\n".join(format_table(rows).splitlines()[:-1])
