@@ -8,7 +8,8 @@ all logs (``sqrt(sum n_i rmse_i^2 / sum n_i)``). A value is chosen only if its v
 fraction is at least 99 % of the default's (so no setting wins by refusing hard frames);
 validity thresholds are chosen by the fused (EKF) velocity RMSE instead.
 Options that the baseline keeps off by definition (keep_tracks, fb_check) are swept for
-the record and never adopted. A value must beat the default by more than 2 %. Finally
+the record and never adopted. Values within 2 % of the best are ties: among them the
+default stays unless a tie is at least 20 % cheaper (median ms/frame). Finally
 the chosen values are run together and kept only if the combination is no worse than
 the defaults on both the measurement and the fused velocity RMSE. Repeat after
 updating ``default_conf`` for another round of coordinate descent.
@@ -80,15 +81,26 @@ GRID2: dict[str, dict[Any, list[Any]]] = {
     },
     "fpc": GRID["fpc"],
 }
+#: Round 3 (after round 2 moved lk_levels): the costly parameters again, ``--round 3``.
+GRID3: dict[str, dict[Any, list[Any]]] = {
+    "orb_lk": {
+        "n_features": [500, 1000, 2000],
+        "fast_threshold": [10, 20],
+        "lk_window": [21, 31],
+    },
+    "fpc": GRID["fpc"],
+}
 #: Off by definition of the baseline: swept for the record, never adopted.
 NOT_ADOPTED = {"keep_tracks", "fb_check"}
 #: Validity thresholds trade measurements for quality, so the measurement RMSE (over
 #: valid frames only) would always favour rejecting more: they are chosen by the fused
 #: velocity RMSE instead, where a missing update costs drift.
 THRESHOLDS = {"min_peak", "min_psr"}
-#: A value replaces the default only if it beats it by more than this fraction: smaller
-#: differences are within what a different draw of flights would change.
+#: Values within this fraction of the best are ties (a different draw of flights would
+#: reorder them): among ties the default stays unless a tie is CHEAPER by this fraction
+#: of its median ms/frame (timing noise must not flip a choice).
 MARGIN = 0.02
+CHEAPER = 0.2
 OUT_DIR = Path(__file__).resolve().parents[1] / "reports" / "sweeps"
 
 
@@ -162,9 +174,14 @@ def choose(summary: pd.DataFrame, method: str) -> dict[str, Any]:
         else:
             objective = "meas_vel_rmse_mps"
             cand = cand[cand.valid_frac >= 0.99 * base.valid_frac]
-        best = cand.loc[cand[objective].astype(float).idxmin()]
-        if float(best[objective]) < (1 - MARGIN) * float(base[objective]):
-            chosen.update(json.loads(best.conf))
+        obj = cand[objective].astype(float)
+        ties = cand[obj <= (1 + MARGIN) * obj.min()]
+        cheapest = ties.loc[ties.ms_per_frame.astype(float).idxmin()]
+        if (ties.param == "default").any():
+            if cheapest.ms_per_frame < (1 - CHEAPER) * base.ms_per_frame:
+                chosen.update(json.loads(cheapest.conf))
+        else:
+            chosen.update(json.loads(ties.loc[obj[ties.index].idxmin()].conf))
     defaults = METHODS[method].default_conf
     return {k: v for k, v in chosen.items() if defaults[k] != v}
 
@@ -216,8 +233,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="frames per log (0 = all)")
     ap.add_argument("--logs", type=int, default=0, help="random subset of logs (0 = all)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--round", type=int, default=1, choices=(1, 2),
-                    help="which grid (2: narrower, around the round-1 choices)")
+    ap.add_argument("--round", type=int, default=1, choices=(1, 2, 3),
+                    help="which grid (2, 3: narrower, around the previous choices)")
     ap.add_argument("--rechoose", action="store_true",
                     help="re-apply the selection to the saved table (reruns only 'combined')")
     ap.add_argument("--evaluate", metavar="SUITE",
@@ -237,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         rng = np.random.default_rng(args.seed)
         logs = sorted(rng.choice(logs, size=min(args.logs, len(logs)), replace=False))
     OUT_DIR.mkdir(parents=True, exist_ok=True)
-    tag = (suite if args.round == 1 else f"{suite}_round2") if not args.evaluate \
+    tag = (suite if args.round == 1 else f"{suite}_round{args.round}") if not args.evaluate \
         else f"eval_{suite}"
     meta = {"suite": suite, "logs": [p.name for p in logs], "max_frames": max_frames,
             "seed": args.seed, **provenance()}
@@ -261,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
             df = df[df.param != "combined"]
         else:
             df = sweep(method, logs, max_frames,
-                       settings(method, GRID2 if args.round == 2 else GRID))
+                       settings(method, {1: GRID, 2: GRID2, 3: GRID3}[args.round]))
         summary = pooled(df)
         chosen = choose(summary, method)
         if chosen:  # the chosen values together, to confirm they combine

@@ -58,7 +58,7 @@ class OrbLkEstimator(VelocityEstimator):
         "n_levels": 1,  # ORB pyramid levels
         # pyramidal LK (cv2.calcOpticalFlowPyrLK)
         "lk_window": 31,  # search window side, px (odd)
-        "lk_levels": 2,  # pyramid levels above the base (0 = single level)
+        "lk_levels": 3,  # pyramid levels above the base (0 = single level)
         "lk_max_iter": 10,  # termination: iterations per level ...
         "lk_eps": 0.03,  # ... or update below this many px
         "lk_min_eig": 1e-4,  # reject features whose gradient matrix is this degenerate
