@@ -79,17 +79,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--png", type=Path, default=None, help="plot of counts and tau")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="ours parameters, e.g. threads=1 backend=onnx")
+    p.add_argument("--base-set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="orb_lk parameters, e.g. n_features=500")
     args = p.parse_args(argv)
     import yaml
 
-    conf = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)}
+    def parse(items: list[str]) -> dict:
+        return {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in items)}
+
     flight = open_log(args.log)
-    ours, base = CnnPrunedOrbEstimator(conf), OrbLkEstimator()
+    ours, base = CnnPrunedOrbEstimator(parse(args.set)), OrbLkEstimator(parse(args.base_set))
     t_o, t_b, ms = interleaved_times(flight, ours, base, args.frames)
     mo, mb = np.median(t_o) * 1e3, np.median(t_b) * 1e3
     print(f"{flight.name}: {len(t_o)} frames {flight.calib.camera.width}x"
           f"{flight.calib.camera.height}, backend {ours._scorer.backend}, "
-          f"cv2 threads {cv2.getNumThreads()}")
+          f"cv2 threads {cv2.getNumThreads()}, orb_lk n_features {base.conf['n_features']}")
     print(f"per-frame median: ours {mo:.2f} ms ({1e3 / mo:.0f} Hz), orb_lk {mb:.2f} ms "
           f"({1e3 / mb:.0f} Hz), ratio {mo / mb:.2f}x; p90 ours "
           f"{np.percentile(t_o, 90) * 1e3:.2f} ms, orb_lk {np.percentile(t_b, 90) * 1e3:.2f} ms")
