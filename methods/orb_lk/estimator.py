@@ -52,12 +52,12 @@ class OrbLkEstimator(VelocityEstimator):
     description = "ORB detection + pyramidal Lucas-Kanade, mean displacement (classical baseline)"
     default_conf = {
         # ORB (cv2.ORB_create)
-        "n_features": 2000,  # keypoints kept per frame (best Harris score over all levels)
+        "n_features": 1000,  # keypoints kept per frame (best Harris score over all levels)
         "fast_threshold": 10,  # FAST intensity threshold, grey levels
         "scale_factor": 1.4,  # ORB pyramid decimation ratio (inert with n_levels=1)
         "n_levels": 1,  # ORB pyramid levels
         # pyramidal LK (cv2.calcOpticalFlowPyrLK)
-        "lk_window": 31,  # search window side, px (odd)
+        "lk_window": 21,  # search window side, px (odd)
         "lk_levels": 3,  # pyramid levels above the base (0 = single level)
         "lk_max_iter": 10,  # termination: iterations per level ...
         "lk_eps": 0.03,  # ... or update below this many px
