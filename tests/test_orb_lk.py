@@ -130,14 +130,14 @@ def test_keep_tracks_carries_features_and_tops_up() -> None:
 def test_forward_backward_check_rejects_inconsistent_tracks() -> None:
     img = data.gravel()
     a, b = crop(img), shifted(img, 1.4, -0.7)
-    b[100:250, 100:250] = np.random.default_rng(0).integers(0, 256, (150, 150))  # occluder
+    b[50:200, 50:200] = np.random.default_rng(0).integers(0, 256, (150, 150))  # occluder
     plain = run_pair(OrbLkEstimator(), a, b)
     fb = run_pair(OrbLkEstimator({"fb_check": True}), a, b)
     assert fb.n_tracked < plain.n_tracked
     err_plain = np.hypot(*(plain.disp_px - [1.4, -0.7]))
     err_fb = np.hypot(*(fb.disp_px - [1.4, -0.7]))
-    assert err_plain > 0.05  # the occluder's garbage tracks bias the plain mean
-    assert err_fb < err_plain / 2
+    assert err_plain > 0.1  # the occluder's garbage tracks bias the plain mean
+    assert err_fb < err_plain / 3
 
 
 def test_tiny_log_displacement_matches_the_flight(tmp_path) -> None:
