@@ -203,4 +203,14 @@ class SuperPointEstimator(VelocityEstimator):
         out.update(self._backend_report)
         if self._in_size is not None:
             out["input_width"], out["input_height"] = self._in_size
+            # Model size and cost for the lightweight-criteria table (thesis 3.6); one
+            # counted forward pass, cached per input size.
+            if getattr(self, "_stats_size", None) != self._in_size:
+                from methods.superpoint.model import count_parameters, flops_per_frame
+
+                w, h = self._in_size
+                self._stats = {"n_params": count_parameters(self._net),
+                               "flops_per_frame": flops_per_frame(self._net, h, w)}
+                self._stats_size = self._in_size
+            out.update(self._stats)
         return out
