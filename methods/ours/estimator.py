@@ -122,5 +122,13 @@ class CnnPrunedOrbEstimator(VelocityEstimator):
     def identity(self) -> dict[str, Any]:
         if not hasattr(self, "_scorer"):
             self._load_scorer()
-        return {"weights": self._weights_path.name, "weights_sha256": self._weights_sha,
+        from methods.ours.model import N_PARAMS, flops_per_patch
+
+        if not hasattr(self, "_flops_per_patch"):
+            self._flops_per_patch = flops_per_patch()
+        # Size and cost for the lightweight-criteria table (thesis 3.6): one inference is
+        # one patch; a frame costs n_features patches at most.
+        return {"n_params": N_PARAMS, "flops_per_inference": self._flops_per_patch,
+                "flops_per_frame": self._flops_per_patch * self.conf["n_features"],
+                "weights": self._weights_path.name, "weights_sha256": self._weights_sha,
                 "backend": self._scorer.backend}
