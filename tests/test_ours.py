@@ -226,8 +226,10 @@ def test_estimator_without_pruning_equals_orb_lk(tmp_path: Path):
     save_weights(FeatureScoreNet().eval(), tmp_path / "w.pt", {})
     path = make_tiny_log(tmp_path)
     keep_all = {"weights": str(tmp_path / "w.pt"), "tau0": 0.0, "tau_min": 0.0, "tau_max": 0.0}
-    ours, base = (_run(CnnPrunedOrbEstimator(keep_all), path),
-                  _run(OrbLkEstimator({"n_features": 500}), path))
+    est = CnnPrunedOrbEstimator(keep_all)
+    # Same detector and tracker settings as ours: only the pruning may differ.
+    shared = {k: v for k, v in est.conf.items() if k in OrbLkEstimator.default_conf}
+    ours, base = _run(est, path), _run(OrbLkEstimator(shared), path)
     assert not ours[0].valid and ours[0].diagnostics["tau"] == 0.0
     for a, b in zip(ours[1:], base[1:], strict=True):
         assert a.valid and b.valid and a.n_detected == b.n_detected == a.n_selected
