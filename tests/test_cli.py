@@ -61,7 +61,9 @@ def test_run_tiny_log_resume_and_failure(tmp_path: Path, capsys) -> None:
             "--no-progress", "--warmup", "2"]
     assert main(argv) == 0
     (res,) = _results(out)
-    assert res["status"] == "ok" and res["method"]["params"]["n_features"] == 500
+    from methods.orb_lk import OrbLkEstimator
+
+    assert res["status"] == "ok" and res["method"]["params"] == OrbLkEstimator.default_conf
     assert res["timing"]["n_timed"] == 9 and res["timing"]["hz"] > 0
     assert res["metrics"]["vel_rmse_mps"] < 0.1  # exact tiny log: constant velocity
     assert res["machine"]["threads"] >= 1 and res["machine"]["cpu"]
@@ -73,6 +75,8 @@ def test_run_tiny_log_resume_and_failure(tmp_path: Path, capsys) -> None:
     assert (out / "results" / f"{res['key']}.json").stat().st_mtime_ns == mtime
     # ... a changed parameter is a new result, the old one is kept.
     assert main([*argv, "--set", "orb_lk.n_features=300"]) == 0
+    assert {r["method"]["params"]["n_features"] for r in _results(out)} == {
+        OrbLkEstimator.default_conf["n_features"], 300}
     assert len(_results(out)) == 2
     # A method that raises is recorded as failed; the others still run; exit code 3.
     bad = tmp_path / "badplug"
