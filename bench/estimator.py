@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from bench.calib import CameraCalib
-from bench.errors import ParameterError
+from bench.errors import BenchError, ParameterError
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,17 @@ class Measurement:
     def invalid(cls, t_ns: int, **counts: Any) -> Measurement:
         """A measurement that carries no estimate (counts and diagnostics may be given)."""
         return cls(t_ns=t_ns, valid=False, **counts)
+
+
+def check_image(image: np.ndarray, shape: tuple[int, int] | None, *, owner: str,
+                index: int) -> None:
+    """Raise :class:`BenchError` unless ``image`` is ``(H, W)`` uint8 (and of ``shape``)."""
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
+        desc = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image)
+        raise BenchError(f"{owner}: frame {index} must be a (H, W) uint8 image, got {desc}")
+    if shape is not None and image.shape != shape:
+        raise BenchError(f"{owner}: frame {index} is {image.shape[1]}x{image.shape[0]}, "
+                         f"expected {shape[1]}x{shape[0]}")
 
 
 def merge_conf(defaults: Mapping[str, Any], overrides: Mapping[str, Any] | None,

@@ -23,18 +23,7 @@ import numpy as np
 
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
-from bench.estimator import Frame, Measurement, VelocityEstimator
-
-
-def check_image(image: np.ndarray, shape: tuple[int, int] | None, *, owner: str,
-                index: int) -> None:
-    """Raise :class:`BenchError` unless ``image`` is ``(H, W)`` uint8 (and of ``shape``)."""
-    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 2:
-        desc = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image)
-        raise BenchError(f"{owner}: frame {index} must be a (H, W) uint8 image, got {desc}")
-    if shape is not None and image.shape != shape:
-        raise BenchError(f"{owner}: frame {index} is {image.shape[1]}x{image.shape[0]}, "
-                         f"expected {shape[1]}x{shape[0]}")
+from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
 
 
 class OrbLkEstimator(VelocityEstimator):

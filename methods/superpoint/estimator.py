@@ -19,8 +19,8 @@ import numpy as np
 
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
-from bench.estimator import Frame, Measurement, VelocityEstimator
-from methods.orb_lk.estimator import OrbLkEstimator, check_image
+from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
+from methods.orb_lk.estimator import OrbLkEstimator
 
 _LK_KEYS = ("lk_window", "lk_levels", "lk_max_iter", "lk_eps", "lk_min_eig", "fb_check",
             "fb_max_px")
