@@ -26,6 +26,24 @@ from bench.errors import BenchError, ParameterError
 from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
 
 
+def orb_detector(conf: Mapping[str, Any]) -> cv2.ORB:
+    """OpenCV ORB from the ``n_features``, ``scale_factor``, ``n_levels``, ``fast_threshold``
+    parameters (shared with the methods that use ORB candidates)."""
+    return cv2.ORB_create(nfeatures=conf["n_features"], scaleFactor=conf["scale_factor"],
+                          nlevels=conf["n_levels"], fastThreshold=conf["fast_threshold"])
+
+
+def lk_params(conf: Mapping[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of ``cv2.calcOpticalFlowPyrLK`` from the ``lk_*`` parameters."""
+    return {
+        "winSize": (conf["lk_window"], conf["lk_window"]),
+        "maxLevel": conf["lk_levels"],
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
+                     conf["lk_max_iter"], conf["lk_eps"]),
+        "minEigThreshold": conf["lk_min_eig"],
+    }
+
+
 class OrbLkEstimator(VelocityEstimator):
     """ORB corners tracked by pyramidal LK; mean pixel displacement (thesis eq. 15).
 
@@ -82,15 +100,8 @@ class OrbLkEstimator(VelocityEstimator):
         for ok, msg in checks:
             if not ok:
                 raise ParameterError(f"{self.name}.{msg}")
-        self._orb = cv2.ORB_create(nfeatures=c["n_features"], scaleFactor=c["scale_factor"],
-                                   nlevels=c["n_levels"], fastThreshold=c["fast_threshold"])
-        self._lk = {
-            "winSize": (c["lk_window"], c["lk_window"]),
-            "maxLevel": c["lk_levels"],
-            "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
-                         c["lk_max_iter"], c["lk_eps"]),
-            "minEigThreshold": c["lk_min_eig"],
-        }
+        self._orb = orb_detector(c)
+        self._lk = lk_params(c)
         self._prev: np.ndarray | None = None
         self._prev_pts = np.zeros((0, 1, 2), np.float32)
 

@@ -3,8 +3,9 @@
 Per frame (thesis 2.5-2.8): ORB candidates in the previous frame -> normalised 32x32
 patches -> CNN scores ``s_i`` -> keep ``s_i > tau_k`` -> pyramidal LK into the current
 frame -> mean displacement (eq. 15); then ``tau_{k+1}`` from the number kept
-(Algorithm 1). ORB and LK use orb_lk's settings (ORB with 500 candidates rather than
-orb_lk's 2000, for the CNN's cost).
+(Algorithm 1). ORB and LK are built as orb_lk builds them but with this method's own
+defaults (500 candidates for the CNN's cost; LK 31 px / 2 levels), which differ from
+orb_lk's train-suite sweep: see docs/ours.md.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import cv2
 import numpy as np
 
 from bench.estimator import Frame, Measurement, VelocityEstimator
+from methods.orb_lk.estimator import lk_params, orb_detector
 from methods.ours.patches import extract_patches
 from methods.ours.threshold import AdaptiveThreshold
 
@@ -59,15 +61,8 @@ class CnnPrunedOrbEstimator(VelocityEstimator):
         c = self.conf
         if not hasattr(self, "_scorer"):  # the network is loaded once per instance
             self._load_scorer()
-        self._orb = cv2.ORB_create(nfeatures=c["n_features"], scaleFactor=c["scale_factor"],
-                                   nlevels=c["n_levels"], fastThreshold=c["fast_threshold"])
-        self._lk = {
-            "winSize": (c["lk_window"], c["lk_window"]),
-            "maxLevel": c["lk_levels"],
-            "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
-                         c["lk_max_iter"], c["lk_eps"]),
-            "minEigThreshold": c["lk_min_eig"],
-        }
+        self._orb = orb_detector(c)
+        self._lk = lk_params(c)
         self._thr = AdaptiveThreshold(tau0=c["tau0"], n_target=c["n_target"], alpha=c["alpha"],
                                       tau_min=c["tau_min"], tau_max=c["tau_max"])
         self._prev: np.ndarray | None = None
