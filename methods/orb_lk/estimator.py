@@ -44,6 +44,28 @@ def lk_params(conf: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+def tracked_measurement(t_ns: int, p0: np.ndarray, p1: np.ndarray, ok: np.ndarray, *,
+                        min_tracked: int, scores: np.ndarray | None = None) -> Measurement:
+    """Eq. 15 from tracked features: the mean displacement and the per-feature data.
+
+    Args:
+        p0, p1: ``(N, 1, 2)`` positions in the previous / current frame.
+        ok: ``(N,)`` bool, tracked successfully.
+        min_tracked: fewer tracked features give an invalid measurement.
+        scores: ``(N,)`` per-feature scores of the detector, if any.
+    """
+    n_det, n_tr = len(p0), int(ok.sum())
+    if n_tr < min_tracked:
+        return Measurement.invalid(t_ns, n_detected=n_det, n_selected=n_det, n_tracked=n_tr)
+    pts = p0[ok, 0].astype(np.float64)
+    flow = p1[ok, 0].astype(np.float64) - pts
+    return Measurement(t_ns=t_ns, valid=True, disp_px=flow.mean(axis=0), n_detected=n_det,
+                       n_selected=n_det, n_tracked=n_tr, points_px=pts, flow_px=flow,
+                       scores=None if scores is None else scores[ok],
+                       diagnostics={"flow_std_u_px": float(flow[:, 0].std()),
+                                    "flow_std_v_px": float(flow[:, 1].std())})
+
+
 class OrbLkEstimator(VelocityEstimator):
     """ORB corners tracked by pyramidal LK; mean pixel displacement (thesis eq. 15).
 
@@ -165,7 +187,6 @@ class OrbLkEstimator(VelocityEstimator):
             self._prev_pts = self.detect(image)
             return Measurement.invalid(frame.t_ns)
         p1, ok = self.track(prev, image, p0)
-        n_det = len(p0)
         if self.conf["keep_tracks"]:
             h, w = image.shape
             inside = ((p1[:, 0, 0] >= 0) & (p1[:, 0, 0] <= w - 1)
@@ -173,14 +194,4 @@ class OrbLkEstimator(VelocityEstimator):
             self._prev_pts = self._top_up(image, p1[ok & inside])
         else:
             self._prev_pts = self.detect(image)
-        n_tr = int(ok.sum())
-        if n_tr < self.conf["min_tracked"]:
-            return Measurement.invalid(frame.t_ns, n_detected=n_det, n_selected=n_det,
-                                       n_tracked=n_tr)
-        pts = p0[ok, 0].astype(np.float64)
-        flow = p1[ok, 0].astype(np.float64) - pts
-        return Measurement(t_ns=frame.t_ns, valid=True, disp_px=flow.mean(axis=0),
-                           n_detected=n_det, n_selected=n_det, n_tracked=n_tr,
-                           points_px=pts, flow_px=flow,
-                           diagnostics={"flow_std_u_px": float(flow[:, 0].std()),
-                                        "flow_std_v_px": float(flow[:, 1].std())})
+        return tracked_measurement(frame.t_ns, p0, p1, ok, min_tracked=self.conf["min_tracked"])

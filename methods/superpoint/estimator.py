@@ -20,7 +20,7 @@ import numpy as np
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
-from methods.orb_lk.estimator import OrbLkEstimator
+from methods.orb_lk.estimator import OrbLkEstimator, tracked_measurement
 
 _LK_KEYS = ("lk_window", "lk_levels", "lk_max_iter", "lk_eps", "lk_min_eig", "fb_check",
             "fb_max_px")
@@ -184,18 +184,8 @@ class SuperPointEstimator(VelocityEstimator):
             p1, ok = self._match(d0, self._prev_pts, self._prev_desc)
         else:
             p1, ok = self._tracker.track(prev, image, p0)
-        n_det = len(p0)
-        n_tr = int(ok.sum())
-        if n_tr < self.conf["min_tracked"]:
-            return Measurement.invalid(frame.t_ns, n_detected=n_det, n_selected=n_det,
-                                       n_tracked=n_tr)
-        pts = p0[ok, 0].astype(np.float64)
-        flow = p1[ok, 0].astype(np.float64) - pts
-        return Measurement(t_ns=frame.t_ns, valid=True, disp_px=flow.mean(axis=0),
-                           n_detected=n_det, n_selected=n_det, n_tracked=n_tr,
-                           points_px=pts, flow_px=flow, scores=s0[ok],
-                           diagnostics={"flow_std_u_px": float(flow[:, 0].std()),
-                                        "flow_std_v_px": float(flow[:, 1].std())})
+        return tracked_measurement(frame.t_ns, p0, p1, ok, min_tracked=self.conf["min_tracked"],
+                                   scores=s0)
 
     def identity(self) -> dict[str, Any]:
         """Weights (file, SHA-256, layout), dense back-end and its choice, network input size."""
