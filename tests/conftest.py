@@ -84,3 +84,18 @@ def make_tiny_log(tmp_path: Path, *, name: str = "tiny", n_frames: int = 12,
 def tiny_log(tmp_path: Path) -> Path:
     """Path of a freshly written tiny log (see :func:`make_tiny_log`)."""
     return make_tiny_log(tmp_path)
+
+
+@pytest.fixture(scope="session")
+def synth_texture_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One floor-texture cache for every synth test of the session."""
+    return tmp_path_factory.mktemp("synth-cache")
+
+
+@pytest.fixture
+def small_synth_floor(monkeypatch: pytest.MonkeyPatch, synth_texture_cache: Path) -> None:
+    """Flight-generator tests render over a small floor cached in a temporary folder."""
+    from bench.synth import phenomena
+
+    monkeypatch.setattr(phenomena, "TEXTURE_MIN_SIZE", 512)
+    monkeypatch.setenv("OFBENCH_CACHE", str(synth_texture_cache))

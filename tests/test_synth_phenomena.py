@@ -17,15 +17,8 @@ from bench.synth.render import CameraParams
 CAM = CameraParams(width=160, height=100, fx=200.0, fy=200.0, cx=80.0, cy=50.0, noise=False)
 
 
-@pytest.fixture(scope="module")
-def texture_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("cache")
-
-
-@pytest.fixture(autouse=True)
-def small_floor(monkeypatch: pytest.MonkeyPatch, texture_cache: Path) -> None:
-    monkeypatch.setattr(phenomena, "TEXTURE_MIN_SIZE", 512)
-    monkeypatch.setenv("OFBENCH_CACHE", str(texture_cache))
+# Renders over a small floor cached in a temporary folder (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("small_synth_floor")
 
 
 def _frames(tmp_path: Path, phen: tuple[str, ...], **kw) -> tuple[np.ndarray, object]:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bench.logio import open_log
-from bench.synth import phenomena, selfcheck
+from bench.synth import selfcheck
 from bench.synth.generate import FlightSpec, generate_log
 from bench.synth.motion import Motion, MotionParams
 from bench.synth.render import CameraParams, MipTexture
@@ -17,16 +17,8 @@ from bench.synth.scenes import TEXEL_M
 SMALL = {"width": 320, "height": 200, "fx": 400.0, "fy": 400.0, "cx": 160.0, "cy": 100.0}
 
 
-@pytest.fixture(scope="module")
-def texture_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("cache")
-
-
-@pytest.fixture(autouse=True)
-def small_floor(monkeypatch: pytest.MonkeyPatch, texture_cache: Path) -> None:
-    """Tests render over a small floor cached in a temporary folder."""
-    monkeypatch.setattr(phenomena, "TEXTURE_MIN_SIZE", 512)
-    monkeypatch.setenv("OFBENCH_CACHE", str(texture_cache))
+# Renders over a small floor cached in a temporary folder (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("small_synth_floor")
 
 
 def lk_errors(path: Path, spec: FlightSpec) -> np.ndarray:
