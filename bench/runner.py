@@ -265,12 +265,18 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
               trial: int) -> None:
     """Decode each frame once; time every job's ``process`` on it, interleaved."""
     cam = log.calib.camera
+    try:  # warm-up frames decoded once for every job
+        warmup = list(log.iter_frames(stop=min(opts.warmup_frames, n_frames)))
+    except LogError as exc:
+        for job in jobs:
+            job.error = _describe(exc, "setup")
+        return
     for job in jobs:
         try:
             job.est = job.info.load()(job.params)
             job.est.reset(cam)
             # Warm-up on the first frames (caches, lazy init, JIT), then start afresh.
-            for fr in log.iter_frames(stop=min(opts.warmup_frames, n_frames)):
+            for fr in warmup:
                 job.est.process(fr)
             job.est.reset(cam)
         except Exception as exc:
