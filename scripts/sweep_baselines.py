@@ -7,7 +7,7 @@ measurement against ground truth (``bench.metrics`` ``meas_vel_rmse_mps``), pool
 all logs (``sqrt(sum n_i rmse_i^2 / sum n_i)``). A value is chosen only if its valid-frame
 fraction is at least 99 % of the default's (so no setting wins by refusing hard frames);
 validity thresholds are chosen by the fused (EKF) velocity RMSE instead.
-Options that the baseline keeps off by definition (keep_tracks, fb_check) are swept for
+Options that the baseline keeps off by definition (fb_check) are swept for
 the record and never adopted. Values within 2 % of the best are ties: among them the
 default stays unless a tie is at least 20 % cheaper (median ms/frame). Finally
 the chosen values are run together and kept only if the combination is no worse than
@@ -59,7 +59,6 @@ GRID: dict[str, dict[Any, list[Any]]] = {
         "lk_window": [9, 15, 21, 31],
         "lk_levels": [1, 2, 3, 4],
         ("lk_max_iter", "lk_eps"): [(10, 0.03), (30, 0.01), (50, 0.001)],
-        "keep_tracks": [False, True],
         "fb_check": [False, True],
     },
     "fpc": {
@@ -91,7 +90,7 @@ GRID3: dict[str, dict[Any, list[Any]]] = {
     "fpc": GRID["fpc"],
 }
 #: Off by definition of the baseline: swept for the record, never adopted.
-NOT_ADOPTED = {"keep_tracks", "fb_check"}
+NOT_ADOPTED = {"fb_check"}
 #: Validity thresholds trade measurements for quality, so the measurement RMSE (over
 #: valid frames only) would always favour rejecting more: they are chosen by the fused
 #: velocity RMSE instead, where a missing update costs drift.

@@ -100,33 +100,6 @@ def test_reset_forgets_the_previous_log() -> None:
     assert not est.process(frame(0, img)).valid
 
 
-def test_keep_tracks_carries_features_and_tops_up() -> None:
-    img = data.grass()
-    est = OrbLkEstimator({"keep_tracks": True})
-    est.reset(calib_for(crop(img)))
-    est.process(frame(0, crop(img)))
-    m1 = est.process(frame(1, shifted(img, 0.6, 0.3)))
-    m2 = est.process(frame(2, shifted(img, 1.2, 0.6)))
-    assert m1.valid and m2.valid
-    np.testing.assert_allclose(m2.disp_px, [0.6, 0.3], atol=0.06)
-    # m2's start points are m1's end points (the tracks were kept), not new detections
-    ends = m1.points_px + m1.flow_px
-    d = np.linalg.norm(m2.points_px[:, None] - ends[None], axis=2).min(axis=1)
-    assert np.mean(d < 1e-3) > 0.9
-    # losing tracks (half the view turns textureless; plain LK would still report those
-    # as tracked, the forward-backward check rejects them) triggers a top-up detection
-    est = OrbLkEstimator({"keep_tracks": True, "n_features": 300, "fb_check": True})
-    est.reset(calib_for(crop(img)))
-    est.process(frame(0, crop(img)))
-    est.process(frame(1, shifted(img, 0.6, 0.3)))
-    half = shifted(img, 1.2, 0.6)
-    half[:, : half.shape[1] // 2] = 128
-    m2 = est.process(frame(2, half))
-    m3 = est.process(frame(3, shifted(img, 1.8, 0.9)))
-    assert m2.n_tracked < 0.7 * 300
-    assert m2.n_tracked < m3.n_detected <= 300
-
-
 def test_forward_backward_check_rejects_inconsistent_tracks() -> None:
     img = data.gravel()
     a, b = crop(img), shifted(img, 1.4, -0.7)

@@ -3,7 +3,7 @@
 Both estimators see every frame of the log in one run, interleaved (the order
 alternates per frame so neither always runs on a warm cache); each ``process`` call is
 timed with ``perf_counter``. Reported: medians over frames, the ratio, the rate, ours'
-stage breakdown (ORB, patches, CNN, LK; timed in a separate pass on the same frames)
+stage breakdown (detect, patches, score, select, track; from the same calls)
 and, per frame, candidates / kept / tracked / tau (the thesis's fig. 25 and 27).
 
     python -m methods.ours.timing LOG [--frames N] [--csv trace.csv] [--png trace.png]
@@ -19,13 +19,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bench.estimator import VelocityEstimator
 from bench.logio import open_log
-from methods.orb_lk import OrbLkEstimator
+from bench.registry import resolve
 from methods.ours.estimator import CnnPrunedOrbEstimator
-from methods.ours.patches import extract_patches
 
 
-def interleaved_times(flight, ours: CnnPrunedOrbEstimator, base: OrbLkEstimator,
+def interleaved_times(flight, ours: CnnPrunedOrbEstimator, base: VelocityEstimator,
                       n_frames: int | None = None):
     """``(t_ours_s, t_base_s, measurements_ours)`` per frame, first frame excluded."""
     ours.reset(flight.calib.camera)
@@ -44,31 +44,11 @@ def interleaved_times(flight, ours: CnnPrunedOrbEstimator, base: OrbLkEstimator,
     return np.array(t_o), np.array(t_b), ms
 
 
-def stage_times(flight, ours: CnnPrunedOrbEstimator, n_frames: int | None = None):
-    """Median seconds of ORB, patch extraction, CNN scoring and LK per frame."""
-    ours.reset(flight.calib.camera)
-    st: dict[str, list[float]] = {"orb": [], "patches": [], "cnn": [], "lk": []}
-    prev = None
-    for frame in flight.iter_frames(stop=n_frames):
-        if prev is not None:
-            t0 = time.perf_counter()
-            kps = ours._orb.detect(prev, None)
-            pts = cv2.KeyPoint_convert(kps).reshape(-1, 2)
-            t1 = time.perf_counter()
-            patches = extract_patches(prev, pts)
-            t2 = time.perf_counter()
-            s = ours._scorer.score(patches)
-            t3 = time.perf_counter()
-            p0 = np.ascontiguousarray(pts[s > ours._thr.tau], np.float32).reshape(-1, 1, 2)
-            if len(p0):
-                cv2.calcOpticalFlowPyrLK(prev, frame.image, p0, None, **ours._lk)
-            t4 = time.perf_counter()
-            ours._thr.update(len(p0))
-            for k, a, b in (("orb", t0, t1), ("patches", t1, t2), ("cnn", t2, t3),
-                            ("lk", t3, t4)):
-                st[k].append(b - a)
-        prev = frame.image
-    return {k: float(np.median(v)) for k, v in st.items()}
+def stage_times(ms) -> dict[str, float]:
+    """Median ms per stage over frames, from the measurements' ``stage_*_ms`` diagnostics."""
+    keys = sorted({k for m in ms for k in m.diagnostics if k.startswith("stage_")})
+    return {k[6:-3]: float(np.nanmedian([m.diagnostics.get(k, np.nan) for m in ms[1:]]))
+            for k in keys}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         return {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in items)}
 
     flight = open_log(args.log)
-    ours, base = CnnPrunedOrbEstimator(parse(args.set)), OrbLkEstimator(parse(args.base_set))
+    base_cls = resolve(["orb_lk"])[0].load()  # through the registry, as a run does
+    ours, base = CnnPrunedOrbEstimator(parse(args.set)), base_cls(parse(args.base_set))
     t_o, t_b, ms = interleaved_times(flight, ours, base, args.frames)
     mo, mb = np.median(t_o) * 1e3, np.median(t_b) * 1e3
     print(f"{flight.name}: {len(t_o)} frames {flight.calib.camera.width}x"
@@ -97,8 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"per-frame median: ours {mo:.2f} ms ({1e3 / mo:.0f} Hz), orb_lk {mb:.2f} ms "
           f"({1e3 / mb:.0f} Hz), ratio {mo / mb:.2f}x; p90 ours "
           f"{np.percentile(t_o, 90) * 1e3:.2f} ms, orb_lk {np.percentile(t_b, 90) * 1e3:.2f} ms")
-    stages = stage_times(flight, ours, args.frames)
-    print("ours stages (median ms): " + ", ".join(f"{k} {v * 1e3:.2f}" for k, v in stages.items()))
+    stages = stage_times(ms)
+    print("ours stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
     rows = [(i, m.t_ns, m.n_detected, m.n_selected, m.n_tracked, m.diagnostics["tau"])
             for i, m in enumerate(ms) if i > 0]
     arr = np.array(rows, float)

@@ -16,11 +16,11 @@ import itertools
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from bench.errors import DatasetError
 from bench.estimator import Measurement
+from bench.tracking import detect_orb, lk_params, orb_detector, track_lk
 from methods.ours.estimator import CnnPrunedOrbEstimator
 from methods.ours.threshold import AdaptiveThreshold
 
@@ -39,19 +39,19 @@ class FrameRecord:
 def record_log(flight, est: CnnPrunedOrbEstimator) -> list[FrameRecord | None]:
     """One :class:`FrameRecord` per frame (None for the first frame)."""
     est.reset(flight.calib.camera)
+    c = est.conf
+    orb, lk = orb_detector(c), lk_params(c)
     out: list[FrameRecord | None] = []
     prev = None
     for frame in flight.iter_frames():
         if prev is None:
             out.append(None)
         else:
-            pts, s = est.score_candidates(prev)
-            p0 = np.ascontiguousarray(pts, np.float32).reshape(-1, 1, 2)
-            if len(pts):
-                p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, frame.image, p0, None, **est._lk)
-                flow, ok = (p1 - p0)[:, 0], st.ravel() == 1
-            else:
-                flow, ok = np.zeros((0, 2), np.float32), np.zeros(0, bool)
+            pts = detect_orb(orb, prev).points_px
+            s = est.score(prev, pts)
+            p1, ok = track_lk(prev, frame.image, pts, lk, fb_check=c["fb_check"],
+                              fb_max_px=c["fb_max_px"])
+            flow = p1.astype(np.float64) - pts.astype(np.float64)  # as tracked_measurement
             out.append(FrameRecord(frame.t_ns, pts, s, flow, ok))
         prev = frame.image
     return out
@@ -65,7 +65,7 @@ def replay(records: list[FrameRecord | None], t_ns: np.ndarray, conf) -> list[Me
     for t, r in zip(t_ns, records, strict=True):
         tau = thr.tau
         if r is None:
-            out.append(Measurement.invalid(int(t), diagnostics={"tau": tau}))
+            out.append(Measurement.invalid(int(t)))
             continue
         keep = r.scores > tau
         n_sel = int(keep.sum())

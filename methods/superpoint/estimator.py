@@ -1,8 +1,9 @@
-"""SuperPoint keypoints + the orb_lk pyramidal LK: the learned baseline (thesis 3.7).
+"""SuperPoint keypoints + the shared pyramidal LK: the learned baseline (thesis 3.7).
 
 Per frame: SuperPoint detects keypoints in the frame when it arrives; when the next frame
-comes, those keypoints are tracked into it by exactly the LK of :mod:`methods.orb_lk`
-(same code, same parameters), and the mean displacement is the measurement (eq. 15).
+comes, those keypoints are tracked into it by the core's shared LK
+(:mod:`bench.tracking`, the parameters by reference), and the mean displacement is the
+measurement (eq. 15).
 So the detector is the only difference from the ORB baseline. Option
 ``track="match"``: mutual-nearest-neighbour descriptor matching between the keypoints
 of consecutive frames replaces LK (integer-pixel keypoints at the network resolution, so
@@ -20,10 +21,14 @@ import numpy as np
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
-from methods.orb_lk.estimator import OrbLkEstimator, tracked_measurement
-
-_LK_KEYS = ("lk_window", "lk_levels", "lk_max_iter", "lk_eps", "lk_min_eig", "fb_check",
-            "fb_max_px")
+from bench.tracking import (
+    LK_KEYS,
+    TRACKER_DEFAULTS,
+    check_tracker_conf,
+    lk_params,
+    track_lk,
+    tracked_measurement,
+)
 
 
 class SuperPointEstimator(VelocityEstimator):
@@ -45,15 +50,15 @@ class SuperPointEstimator(VelocityEstimator):
         "nms_radius": 4,  # a keypoint is the maximum of its (2r+1)^2 window, network px
         "border_px": 4,  # no keypoint this close to the edge, network px
         "threshold": 0.015,  # minimum heatmap value
-        "top_k": 500,  # keypoints kept per frame (as orb_lk's n_features)
+        # keypoints kept per frame: the shared tracker's candidate count
+        "top_k": TRACKER_DEFAULTS["n_features"],
         "backend": "auto",  # auto | torch | onnx (auto: onnx if faster and keypoints agree)
         "threads": 2,  # intra-op threads of either back-end
         "track": "lk",  # lk | match (descriptor mutual nearest neighbour)
         "match_max_dist": 0.9,  # match: largest descriptor distance (unit vectors, 0..2)
         "match_ratio": 0.8,  # match: best / second-best distance below this (Lowe); 1 = off
-        # pyramidal LK, passed to orb_lk's tracker unchanged (same defaults)
-        **{k: OrbLkEstimator.default_conf[k] for k in _LK_KEYS},
-        "min_tracked": 8,  # fewer tracked features -> invalid measurement
+        # the shared pyramidal LK and aggregation, by reference
+        **{k: TRACKER_DEFAULTS[k] for k in (*LK_KEYS, "min_tracked")},
     }
 
     def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
@@ -80,8 +85,8 @@ class SuperPointEstimator(VelocityEstimator):
         from methods.superpoint.weights import load_weights
 
         self._net, self._weights = load_weights(c["weights"] or None)
-        # orb_lk validates the LK parameters and owns the one LK implementation
-        self._tracker = OrbLkEstimator({k: c[k] for k in _LK_KEYS})
+        check_tracker_conf({**TRACKER_DEFAULTS, **c}, self.name)
+        self._lk = lk_params(c)
         self._backend = None
         self._backend_report: dict[str, Any] = {}
         self._in_size: tuple[int, int] | None = None  # (w, h) the back-end was chosen for
@@ -183,9 +188,11 @@ class SuperPointEstimator(VelocityEstimator):
         if self.conf["track"] == "match":
             p1, ok = self._match(d0, self._prev_pts, self._prev_desc)
         else:
-            p1, ok = self._tracker.track(prev, image, p0)
-        return tracked_measurement(frame.t_ns, p0, p1, ok, min_tracked=self.conf["min_tracked"],
-                                   scores=s0)
+            p1, ok = track_lk(prev, image, p0[:, 0], self._lk, fb_check=self.conf["fb_check"],
+                              fb_max_px=self.conf["fb_max_px"])
+            p1 = p1[:, None]
+        return tracked_measurement(frame.t_ns, p0[:, 0], p1[:, 0], ok,
+                                   min_tracked=self.conf["min_tracked"], scores=s0)
 
     def identity(self) -> dict[str, Any]:
         """Weights (file, SHA-256, layout), dense back-end and its choice, network input size."""
