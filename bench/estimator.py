@@ -175,6 +175,9 @@ class VelocityEstimator:
     #: ``"module:function"`` run by ``bench train NAME [ARGS]``; called with the list of
     #: remaining arguments, returns an exit code. None: the method has nothing to train.
     trainer: ClassVar[str | None] = None
+    #: True for a reference method that needs the log's exact flow (an oracle on
+    #: synthetic flights): the runner then calls :meth:`set_exact_flow` before ``reset``.
+    uses_exact_flow: ClassVar[bool] = False
 
     def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
         self.conf = merge_conf(self.default_conf, conf, owner=self.name or type(self).__name__)
@@ -187,6 +190,13 @@ class VelocityEstimator:
     def process(self, frame: Frame) -> Measurement:
         """Estimate motion from the previous frame to ``frame``. The timed call."""
         raise NotImplementedError
+
+    def set_exact_flow(self, exact_flow: Any) -> None:
+        """The log's :class:`~bench.exactflow.ExactFlow`, or None where it is unknown.
+
+        Called only for ``uses_exact_flow`` methods; they must fail clearly without it.
+        """
+        self.exact_flow = exact_flow
 
     def identity(self) -> dict[str, Any]:
         """What besides ``conf`` determines results (e.g. weights hash, backend)."""

@@ -271,9 +271,14 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
         for job in jobs:
             job.error = _describe(exc, "setup")
         return
+    exact = None
     for job in jobs:
         try:
             job.est = job.info.load()(job.params)
+            if job.est.uses_exact_flow:
+                if exact is None:
+                    exact = _exact_flow(log)
+                job.est.set_exact_flow(exact or None)
             job.est.reset(cam)
             # Warm-up on the first frames (caches, lazy init, JIT), then start afresh.
             for fr in warmup:
@@ -308,6 +313,26 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
             job.times_ns.append(t1 - t0)
 
 
+def _exact_flow(log: FlightLog) -> Any:
+    """The log's exact flow, or False where it has none (imported logs)."""
+    from bench.exactflow import ExactFlow
+
+    return ExactFlow.from_log(log) or False
+
+
+def _stage_summary(job: _Job) -> dict[str, float]:
+    """Median ms per stage (``stage_*_ms`` diagnostics) and of the rest of ``process``."""
+    ms = job.measurements[1:]  # the first frame has no pair
+    keys = sorted({k for m in ms for k in m.diagnostics if k.startswith("stage_")})
+    if not keys:
+        return {}
+    st = np.array([[float(m.diagnostics.get(k, 0.0)) for k in keys] for m in ms])
+    total = np.asarray(job.times_ns[1:len(ms) + 1], float) * 1e-6
+    out = {k[len("stage_"):-len("_ms")]: float(np.median(st[:, i])) for i, k in enumerate(keys)}
+    out["rest"] = float(np.median(np.clip(total - st.sum(axis=1), 0.0, None)))
+    return out
+
+
 def safe_identity(est: VelocityEstimator | None) -> dict[str, Any]:
     """``est.identity()``, or the error it raised (a broken plug-in must not stop the run)."""
     if est is None:
@@ -335,6 +360,9 @@ def _evaluate(job: _Job, log: FlightLog, fconf: Mapping[str, Any],
     timing = _timing_summary(times)
     n = max(len(job.measurements), 1)
     timing["ekf_ms_per_frame"] = backend.ekf_time_s * 1e3 / n
+    stages = _stage_summary(job)
+    if stages:
+        timing["stages_ms"] = stages
     result = {"metrics": {k: _num(v) for k, v in metrics.items()}, "timing": timing,
               "features": _features_summary(job.measurements), "fusion": dict(backend.conf),
               "fusion_stats": dict(backend.stats)}

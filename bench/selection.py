@@ -95,14 +95,14 @@ def oracle_post_selector(exact_map: ExactMap | None, n_keep: int, *,
             None raises on use: the oracle exists only where the exact flow is known.
     """
 
-    def post(i: int, p0: np.ndarray, p1: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    def post(i: int, j: int, p0: np.ndarray, p1: np.ndarray, ok: np.ndarray) -> np.ndarray:
         if exact_map is None:
             raise BenchError(f"{owner}: needs the exact flow of the log (synthetic logs with "
                              "truth only)")
         idx = np.flatnonzero(ok)
         if len(idx) <= n_keep:
             return ok
-        err = np.linalg.norm(p1[idx] - exact_map(i, i + 1, p0[idx]), axis=1)
+        err = np.linalg.norm(p1[idx] - exact_map(i, j, p0[idx]), axis=1)
         out = np.zeros_like(ok)
         out[idx[np.argsort(err, kind="stable")[:n_keep]]] = True
         return out

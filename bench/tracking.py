@@ -207,9 +207,9 @@ class StageClock:
 Selector = Callable[[np.ndarray, Candidates, StageClock], tuple[np.ndarray, dict[str, float]]]
 #: ``(image) -> candidates``.
 Detector = Callable[[np.ndarray], Candidates]
-#: ``(frame index of p0, p0 (N, 2), p1 (N, 2), ok (N,)) -> ok (N,)``: a selection applied
-#: after tracking (the exact-flow oracle), or None.
-PostSelector = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+#: ``(frame index of p0, frame index of p1, p0 (N, 2), p1 (N, 2), ok (N,)) -> ok (N,)``:
+#: a selection applied after tracking (the exact-flow oracle), or None.
+PostSelector = Callable[[int, int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 class CandidateTracker:
@@ -253,7 +253,7 @@ class CandidateTracker:
             p1, ok = track_lk(prev, image, sel.points_px, self._lk, fb_check=c["fb_check"],
                               fb_max_px=c["fb_max_px"])
             if self._post is not None:
-                ok = self._post(prev_index, sel.points_px, p1, ok)
+                ok = self._post(prev_index, index, sel.points_px, p1, ok)
             clock.lap("track")
         # Candidates of this frame, selected for the next step.
         cand = self._detect(image)

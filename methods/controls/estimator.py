@@ -1,0 +1,119 @@
+"""Controls of the proposed method: keep as many candidates as ``ours``, chosen by a rule.
+
+Each control is the core's shared tracker (:mod:`bench.tracking`) with ``orb_lk``'s ORB
+candidates and LK by reference; only the selector differs. Each keeps ``n_keep``
+candidates per frame, by default the selection budget that ``ours`` regulates its kept
+count towards (``SELECTION_DEFAULTS['n_keep']``, Algorithm 1's ``N_target``), so a
+table row of ``ours`` next to ``sel_random`` asks: does the CNN choose better than
+chance, than the detector's own ranking, than LK's conditioning, than spatial spread?
+``sel_oracle`` keeps, after tracking, the features nearest the exact flow: the upper
+bound any selector could reach (synthetic flights only).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+from bench.calib import CameraCalib
+from bench.errors import BenchError, ParameterError
+from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
+from bench.selection import make_selector, oracle_post_selector
+from bench.tracking import SELECTION_DEFAULTS, TRACKER_DEFAULTS, TrackingEstimator
+
+
+class _Control(TrackingEstimator, VelocityEstimator):
+    selector: ClassVar[str] = ""
+    default_conf = {**TRACKER_DEFAULTS, "n_keep": SELECTION_DEFAULTS["n_keep"]}
+
+    def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
+        super().__init__(conf)
+        if self.conf["n_keep"] < 1:
+            raise ParameterError(f"{self.name}.n_keep must be >= 1")
+        self._tracker = self.build_tracker()
+
+    def make_selector(self):
+        return make_selector(self.selector, self.conf["n_keep"], **self._selector_kw())
+
+    def _selector_kw(self) -> dict[str, Any]:
+        return {}
+
+    def reset(self, calib: CameraCalib) -> None:
+        super().reset(calib)
+        self._tracker = self.build_tracker()  # selectors with state (seeds) start afresh
+        self._shape: tuple[int, int] | None = None
+
+    def process(self, frame: Frame) -> Measurement:
+        if self.calib is None:
+            raise BenchError(f"{self.name}: call reset(calib) before process()")
+        check_image(frame.image, self._shape, owner=self.name, index=frame.index)
+        self._shape = frame.image.shape
+        return self._tracker.step(frame.index, frame.t_ns, frame.image)
+
+
+class RandomSelect(_Control):
+    """``n_keep`` of the ORB candidates uniformly at random (seeded, same per log)."""
+
+    name = "sel_random"
+    description = "control: orb_lk's candidates, n_keep kept at random, then LK"
+    selector = "random"
+    default_conf = {**_Control.default_conf, "seed": 0}
+
+    def _selector_kw(self) -> dict[str, Any]:
+        return {"seed": self.conf["seed"]}
+
+
+class ResponseSelect(_Control):
+    """The ``n_keep`` strongest ORB (Harris) responses."""
+
+    name = "sel_response"
+    description = "control: orb_lk's candidates, n_keep strongest ORB responses, then LK"
+    selector = "response"
+
+
+class MinEigSelect(_Control):
+    """The ``n_keep`` largest Shi-Tomasi minimum eigenvalues (3x3 structure tensor)."""
+
+    name = "sel_mineig"
+    description = "control: orb_lk's candidates, n_keep largest Shi-Tomasi min-eigenvalue"
+    selector = "min_eig"
+    default_conf = {**_Control.default_conf, "block_size": 3}
+
+    def _selector_kw(self) -> dict[str, Any]:
+        if self.conf["block_size"] < 2:
+            raise ParameterError(f"{self.name}.block_size must be >= 2")
+        return {"block_size": self.conf["block_size"]}
+
+
+class GridSelect(_Control):
+    """Round-robin over ``cell_px`` grid cells, strongest response first (spatial spread)."""
+
+    name = "sel_grid"
+    description = "control: orb_lk's candidates, n_keep spread over a grid by response"
+    selector = "grid"
+    default_conf = {**_Control.default_conf, "cell_px": 40}
+
+    def _selector_kw(self) -> dict[str, Any]:
+        if self.conf["cell_px"] < 4:
+            raise ParameterError(f"{self.name}.cell_px must be >= 4")
+        return {"cell_px": self.conf["cell_px"]}
+
+
+class OracleSelect(_Control):
+    """Every candidate tracked; the ``n_keep`` nearest their exact flow kept (upper bound).
+
+    Needs the log's exact flow (:mod:`bench.exactflow`, synthetic flights); on other logs
+    every frame fails with a clear error, recorded as a failed result.
+    """
+
+    name = "sel_oracle"
+    description = "reference: orb_lk's candidates, the n_keep nearest the exact flow (synthetic)"
+    uses_exact_flow = True
+
+    def make_selector(self):
+        return None  # all candidates are tracked; the choice is made after tracking
+
+    def make_post_selector(self):
+        ef = getattr(self, "exact_flow", None)
+        return oracle_post_selector(None if ef is None else ef.map, self.conf["n_keep"],
+                                    owner=self.name)

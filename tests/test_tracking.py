@@ -1,0 +1,147 @@
+"""The shared tracker, the selectors, the controls, and parameter parity in a run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from skimage import data
+
+from bench.cli import main
+from bench.errors import BenchError, ParameterError
+from bench.selection import grid_order, make_selector, oracle_post_selector
+from bench.tracking import (
+    LK_KEYS,
+    SELECTION_DEFAULTS,
+    TRACKER_DEFAULTS,
+    Candidates,
+    CandidateTracker,
+    StageClock,
+)
+from methods.controls import GridSelect, MinEigSelect, OracleSelect, RandomSelect, ResponseSelect
+from tests.conftest import make_tiny_log
+from tests.test_orb_lk import calib_for, crop, frame, run_pair, shifted
+
+
+def _cand(n: int, seed: int = 0) -> Candidates:
+    rng = np.random.default_rng(seed)
+    return Candidates(rng.uniform(0, 300, (n, 2)).astype(np.float32),
+                      rng.uniform(0, 1, n).astype(np.float32))
+
+
+def test_response_and_random_selectors_keep_n_keep() -> None:
+    img = crop(data.gravel())
+    c = _cand(500)
+    keep, _ = make_selector("response", 40)(img, c, StageClock())
+    assert len(keep) == 40
+    assert c.response[keep].min() >= np.sort(c.response)[-40]
+    r1, _ = make_selector("random", 40, seed=3)(img, c, StageClock())
+    r2, _ = make_selector("random", 40, seed=3)(img, c, StageClock())
+    r3, _ = make_selector("random", 40, seed=4)(img, c, StageClock())
+    assert len(set(r1)) == 40 and np.array_equal(r1, r2) and not np.array_equal(r1, r3)
+    few = _cand(10)
+    assert len(make_selector("grid", 40)(img, few, StageClock())[0]) == 10
+    with pytest.raises(ParameterError, match="selector"):
+        make_selector("best", 40)
+
+
+def test_min_eig_selector_prefers_textured_candidates() -> None:
+    img = crop(data.gravel()).copy()
+    img[:, :150] = 128  # the left part is flat: no gradient, minimum eigenvalue 0
+    c = _cand(400, seed=1)
+    keep, _ = make_selector("min_eig", 50)(img, c, StageClock())
+    assert np.all(c.points_px[keep, 0] > 148)
+
+
+def test_grid_order_spreads_before_it_repeats_a_cell() -> None:
+    pts = np.array([[5, 5], [6, 6], [7, 7], [55, 5], [5, 55]], np.float32)
+    resp = np.array([0.9, 0.8, 0.7, 0.1, 0.2], np.float32)
+    order = grid_order(pts, resp, 40)
+    # the first three picks come from three different cells, strongest cell first
+    assert list(order[:3]) == [0, 4, 3] and list(order[3:]) == [1, 2]
+
+
+def test_oracle_keeps_the_features_nearest_the_exact_flow() -> None:
+    p0 = np.zeros((6, 2), np.float32)
+    p1 = np.array([[1, 0], [0, 0], [5, 0], [1.1, 0], [0.9, 0], [3, 0]], np.float32)
+    ok = np.array([True, True, True, True, False, True])
+    post = oracle_post_selector(lambda i, j, p: p + [1.0, 0.0], 2)
+    kept = post(0, 1, p0, p1, ok)
+    assert list(np.flatnonzero(kept)) == [0, 3]  # index 4 is nearer but failed LK
+    with pytest.raises(BenchError, match="exact flow"):
+        oracle_post_selector(None, 2)(0, 1, p0, p1, ok)
+
+
+def test_tracker_reports_stages_and_counts() -> None:
+    img = data.gravel()
+    tr = CandidateTracker(TRACKER_DEFAULTS, select=make_selector("response", 60))
+    first = tr.step(0, 0, crop(img))
+    m = tr.step(1, 1, shifted(img, 1.0, 0.5))
+    assert not first.valid and m.valid
+    assert m.n_selected == 60 and m.n_detected > 60 and m.n_tracked <= 60
+    assert {"stage_track_ms", "stage_detect_ms", "stage_select_ms"} <= set(m.diagnostics)
+    np.testing.assert_allclose(m.disp_px, [1.0, 0.5], atol=0.06)
+
+
+@pytest.mark.parametrize("cls", [RandomSelect, ResponseSelect, MinEigSelect, GridSelect])
+def test_controls_track_a_shift_with_n_keep_features(cls) -> None:
+    img = data.grass()
+    m = run_pair(cls({"n_keep": 80}), crop(img), shifted(img, -1.3, 0.7))
+    assert m.valid and m.n_selected == 80 and m.n_detected > 80
+    np.testing.assert_allclose(m.disp_px, [-1.3, 0.7], atol=0.08)
+
+
+def test_oracle_fails_clearly_without_exact_flow() -> None:
+    img = data.grass()
+    est = OracleSelect()
+    est.set_exact_flow(None)
+    with pytest.raises(BenchError, match="exact flow"):
+        run_pair(est, crop(img), shifted(img, 1.0, 0.0))
+
+
+def test_oracle_with_exact_flow_keeps_n_keep() -> None:
+    img = data.grass()
+
+    class Shift:  # exact flow of a pure image shift
+        def map(self, i, j, p):
+            return p + np.array([1.0, 0.25]) * (j - i)
+
+    est = OracleSelect({"n_keep": 30})
+    est.set_exact_flow(Shift())
+    est.reset(calib_for(crop(img)))
+    est.process(frame(0, crop(img)))
+    m = est.process(frame(1, shifted(img, 1.0, 0.25)))
+    assert m.valid and m.n_tracked == 30
+    np.testing.assert_allclose(m.disp_px, [1.0, 0.25], atol=0.02)
+
+
+def _results(out: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out / "results").glob("*.json"))]
+
+
+def test_default_run_parameters_differ_only_in_the_selector(tmp_path: Path) -> None:
+    """Parity: the stored effective parameters of a default run of every tracking method
+    share orb_lk's detector and tracker; superpoint keeps as many points as ORB proposes,
+    and the controls keep ours' selection budget."""
+    log = make_tiny_log(tmp_path, n_frames=4)
+    methods = "orb_lk,ours,superpoint,sel_random,sel_response,sel_mineig,sel_grid"
+    assert main(["run", "--methods", methods, "--suite", str(log), "--out",
+                 str(tmp_path / "run"), "--no-progress", "--warmup", "0", "--no-report"]) == 0
+    params = {r["method"]["name"]: r["method"]["params"] for r in _results(tmp_path / "run")}
+    assert set(params) == set(methods.split(","))
+    base = params["orb_lk"]
+    assert base == dict(TRACKER_DEFAULTS)
+    selector_keys = {"tau0", "n_target", "alpha", "tau_min", "tau_max", "weights", "backend",
+                     "threads", "keep_candidates", "n_keep", "seed", "block_size", "cell_px"}
+    for name in ("ours", "sel_random", "sel_response", "sel_mineig", "sel_grid"):
+        p = params[name]
+        assert {k: v for k, v in p.items() if k not in selector_keys} == base, name
+    sp = params["superpoint"]
+    assert {k: sp[k] for k in (*LK_KEYS, "min_tracked")} == \
+           {k: base[k] for k in (*LK_KEYS, "min_tracked")}
+    assert sp["top_k"] == base["n_features"]
+    budget = {params["ours"]["n_target"]} | {params[n]["n_keep"] for n in params
+                                             if n.startswith("sel_")}
+    assert budget == {SELECTION_DEFAULTS["n_keep"]}
