@@ -182,6 +182,8 @@ class VelocityEstimator:
     def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
         self.conf = merge_conf(self.default_conf, conf, owner=self.name or type(self).__name__)
         self.calib: CameraCalib | None = None
+        #: Trial index of the run (set by the runner): stochastic methods seed with it.
+        self.trial = 0
 
     def reset(self, calib: CameraCalib) -> None:
         """Start a new log: forget previous frames, store the calibration."""

@@ -181,7 +181,10 @@ def flatten_result(r: Mapping[str, Any]) -> dict[str, Any]:
         row[k] = v
     for section in ("metrics", "timing", "features", "realtime"):
         for k, v in (r.get(section) or {}).items():
-            row[k] = v
+            if isinstance(v, Mapping):  # e.g. timing.stages_ms -> stages_ms.detect
+                row.update({f"{k}.{sub}": x for sub, x in v.items()})
+            else:
+                row[k] = v
     row["params"] = json.dumps(r.get("method", {}).get("params", {}), sort_keys=True,
                                default=_plain)
     row["identity"] = json.dumps(r.get("method", {}).get("identity", {}), sort_keys=True,

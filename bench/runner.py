@@ -35,6 +35,17 @@ _CORE_MODULES = ("bench.estimator", "bench.logio", "bench.geometry", "bench.back
 TAG_KEYS = ("trajectory", "speed_mps", "lighting", "scene", "split")
 
 
+def _log_tags(meta: Mapping[str, Any]) -> dict[str, Any]:
+    """The log's tags for tables: meta's :data:`TAG_KEYS`, phenomena and camera rate."""
+    tags = {k: meta.get(k) for k in TAG_KEYS if k in meta}
+    if "phenomena" in meta:
+        tags["phenomena"] = "+".join(sorted(meta["phenomena"])) or "clean"
+    rate = (meta.get("rates_hz") or {}).get("camera")
+    if rate is not None:
+        tags["camera_hz"] = float(rate)
+    return tags
+
+
 @dataclass
 class RunOptions:
     """How a run is carried out (not what it computes, except ``align`` and ``trials``)."""
@@ -179,7 +190,7 @@ def _features_summary(ms: Sequence[Measurement]) -> dict[str, float]:
 def _log_record(path: Path, log: FlightLog | None, n_frames: int | None) -> dict[str, Any]:
     meta = log.meta if log is not None else {}
     return {"name": meta.get("name", path.name), "path": str(path),
-            "tags": {k: meta.get(k) for k in TAG_KEYS if k in meta},
+            "tags": _log_tags(meta),
             "n_frames": n_frames}
 
 
@@ -275,6 +286,7 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
     for job in jobs:
         try:
             job.est = job.info.load()(job.params)
+            job.est.trial = trial  # seeds of stochastic methods (a spread over trials)
             if job.est.uses_exact_flow:
                 if exact is None:
                     exact = _exact_flow(log)

@@ -145,3 +145,25 @@ def test_default_run_parameters_differ_only_in_the_selector(tmp_path: Path) -> N
     budget = {params["ours"]["n_target"]} | {params[n]["n_keep"] for n in params
                                              if n.startswith("sel_")}
     assert budget == {SELECTION_DEFAULTS["n_keep"]}
+
+
+def test_report_has_a_selection_table_with_a_verdict(tmp_path: Path) -> None:
+    log = make_tiny_log(tmp_path, n_frames=6)
+    run = tmp_path / "run"
+    code = main(["run", "--methods", "orb_lk,ours,sel_random,sel_response,sel_oracle",
+                 "--suite", str(log), "--out", str(run), "--no-progress", "--warmup", "0",
+                 "--no-report", "--trials", "2", "--set", "sel_random.n_keep=20",
+                 "--set", "sel_response.n_keep=20", "--set", "ours.n_target=20"])
+    assert code == 3  # the oracle fails: the tiny log has no exact flow
+    res = _results(run)
+    rnd = [r for r in res if r["method"]["name"] == "sel_random"]
+    assert len(rnd) == 2 and all(r["status"] == "ok" for r in rnd)
+    oracle = [r for r in res if r["method"]["name"] == "sel_oracle"]
+    assert oracle and all("exact flow" in r["error"] for r in oracle)
+    ok = [r for r in res if r["status"] == "ok"]
+    assert all("stages_ms" in r["timing"] and "track" in r["timing"]["stages_ms"] for r in ok
+               if r["method"]["name"] != "fpc")
+    assert main(["report", str(run), "--out", str(tmp_path / "rep")]) == 0
+    md = "\n".join(p.read_text() for p in (tmp_path / "rep").glob("*.md"))
+    assert "Selection controls: tiny" in md and "Verdict on Vel. RMSE" in md
+    assert "Random-k" in md and "Oracle-k" in md

@@ -30,7 +30,11 @@ from bench.results import ResultStore, flatten_result
 log_ = logging.getLogger(__name__)
 
 #: Display names and order of the thesis's methods (chapter 3.7); plug-ins follow by name.
-METHOD_LABELS = {"orb_lk": "ORB", "fpc": "FPC", "superpoint": "SuperPoint", "ours": "Ours"}
+METHOD_LABELS = {"orb_lk": "ORB", "fpc": "FPC", "superpoint": "SuperPoint", "ours": "Ours",
+                 "sel_random": "Random-k", "sel_response": "Response-k",
+                 "sel_mineig": "MinEig-k", "sel_grid": "Grid-k", "sel_oracle": "Oracle-k"}
+#: The selection controls of ``ours`` (same candidates and LK, a rule-based selector).
+CONTROLS = ("sel_random", "sel_response", "sel_mineig", "sel_grid", "sel_oracle")
 _METHOD_ORDER = {name: i for i, name in enumerate(METHOD_LABELS)}
 
 #: (substring of the trajectory tag, thesis trajectory number, thesis name), first match wins.

@@ -340,7 +340,12 @@ def machine_text(run: RunData) -> str:
 
 def all_tables(run: RunData) -> list[Table]:
     """Every table of the report, in reading order."""
-    from bench.report.tables_extra import all_results_table, realtime_tables
+    from bench.report.tables_extra import (
+        all_results_table,
+        condition_tables,
+        realtime_tables,
+        selection_tables,
+    )
 
     out = trajectory_tables(run) + trajectory_tables(run, extended=True)
     spiral = spiral_axis_table(run)
@@ -348,4 +353,5 @@ def all_tables(run: RunData) -> list[Table]:
         out.append(spiral)
     light = [lightweight_table(run)] if not run.accuracy.empty else []
     every = [all_results_table(run)] if not run.accuracy.empty else []
-    return out + robustness_tables(run) + light + every + realtime_tables(run)
+    return (out + robustness_tables(run) + condition_tables(run) + selection_tables(run)
+            + light + every + realtime_tables(run))

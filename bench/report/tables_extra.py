@@ -75,3 +75,111 @@ def _rt_label(key: str) -> str:
     return base.replace("_", " ")
 
 
+
+
+def _per_log_mean(d: pd.DataFrame, method: str, col: str) -> tuple[float, float, int]:
+    """``(mean over trials, sample std over trials, n trials)`` of ``col`` for ``method``."""
+    ok = d[(d["method"] == method) & (d["status"] == "ok")]
+    v = pd.to_numeric(ok[col], errors="coerce").dropna() if col in ok else pd.Series([])
+    if v.empty:
+        return float("nan"), float("nan"), 0
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0, int(len(v))
+
+
+def selection_tables(run: RunData) -> list[Table]:
+    """``ours`` against ``orb_lk`` and the selection controls, one table per log.
+
+    The controls keep the same number of candidates from the same ORB proposals and
+    track them with the same LK, so a row difference is the selector's doing. The
+    verdict compares ``ours`` with ``sel_random`` and ``sel_response`` on the fused
+    velocity RMSE: a difference counts only beyond the spread, the sample std of
+    ``sel_random`` over trials (its seed is the trial), or of ``ours`` over trials where
+    larger.
+    """
+    from bench.report.data import CONTROLS
+
+    d = run.accuracy
+    if d.empty or "ours" not in set(d["method"]) or not set(CONTROLS) & set(d["method"]):
+        return []
+    pos = run.first_key(POS_KEYS) or POS_KEYS[-1]
+    vel = run.first_key(VEL_KEYS) or VEL_KEYS[0]
+    meas = run.column(("meas_vel_rmse_mps",)) or vel[0]
+    order = ["orb_lk", "ours", *CONTROLS]
+    out = []
+    for log in dict.fromkeys(d["log"]):
+        dl = d[d["log"] == log]
+        notes = Notes()
+        rows = []
+        for m in [m for m in order if m in set(dl["method"])]:
+            g = Group.of(dl[dl["method"] == m])
+            rows.append([method_label(m), g.cell(pos[0], notes, 3), g.cell(vel[0], notes, 3),
+                         g.cell(meas, notes, 3), g.cell("n_selected_mean", notes, 0),
+                         g.cell("n_tracked_mean", notes, 0), g.cell("time_mean_ms", notes, 2)])
+        caption = [f"Pos.: {pos[1]}; Vel.: {vel[1]} of the fused estimate; Meas.: the camera "
+                   "measurement alone. Kept: candidates selected per frame (Oracle-k: all "
+                   "are tracked, the n_keep nearest the exact flow are used); Tracked: "
+                   "features in the eq. 15 mean."]
+        caption.append(_verdict(dl, vel[0]))
+        out.append(Table(f"selection_{log}", f"Selection controls: {log}",
+                         ["Method", "Pos. RMSE (m)", "Vel. RMSE (m/s)", "Meas. Vel. (m/s)",
+                          "Kept", "Tracked", "Comp. Time (ms)"], rows, caption,
+                         notes.lines(), tex=False))
+    return out
+
+
+#: Smallest velocity-RMSE difference the verdict calls a difference (m/s).
+VERDICT_FLOOR_MPS = 1e-4
+
+
+def _verdict(dl: pd.DataFrame, col: str) -> str:
+    ours, s_ours, n_ours = _per_log_mean(dl, "ours", col)
+    rnd, s_rnd, n_rnd = _per_log_mean(dl, "sel_random", col)
+    # 1e-4 m/s floor: the table's resolution, so two equal columns never read as a win
+    spread = max(s_ours if n_ours > 1 else 0.0, s_rnd if n_rnd > 1 else 0.0, VERDICT_FLOOR_MPS)
+    parts = []
+    for name in ("sel_random", "sel_response"):
+        other, _, n = _per_log_mean(dl, name, col)
+        if n == 0 or not np.isfinite(ours):
+            continue
+        diff = other - ours  # > 0: ours has the lower error
+        if n_rnd < 2 and n_ours < 2:
+            word = "no spread measured (run --trials 3)"
+        elif abs(diff) <= spread:
+            word = "within the spread"
+        else:
+            word = "ours better" if diff > 0 else "ours worse"
+        parts.append(f"vs {method_label(name)}: {diff:+.4f} m/s ({word})")
+    if not parts:
+        return "Verdict: not available (ours or the controls failed)."
+    return (f"Verdict on Vel. RMSE (spread {spread:.4f} m/s = the larger sample std over "
+            "trials of Random-k and Ours, at least 1e-4): " + "; ".join(parts) + ".")
+
+
+def condition_tables(run: RunData) -> list[Table]:
+    """Vel. RMSE of every method per phenomenon set and per camera rate (where varied)."""
+    vel = run.first_key(VEL_KEYS) or VEL_KEYS[0]
+    d = run.accuracy
+    out = []
+    for cond, title, unit in (("phenomena", "Velocity RMSE by phenomenon", ""),
+                              ("camera_hz", "Velocity RMSE by camera rate", " Hz")):
+        if cond not in d or d[cond].dropna().nunique() < 2:
+            continue
+        values = sorted(d[cond].dropna().unique(), key=str)
+        notes = Notes()
+        rows = []
+        for m in run.methods(d):
+            row = [method_label(m)]
+            for v in values:
+                sel = d[(d["method"] == m) & (d[cond] == v)]
+                g = Group.of(sel)
+                per_log = g.ok.groupby("log")[vel[0]].mean() if vel[0] in g.ok else \
+                    pd.Series([], dtype=float)
+                row.append(Group(per_log.to_frame(vel[0]).assign(status="ok"), g.failed)
+                           .cell(vel[0], notes, 3))
+            rows.append(row)
+        header = ["Method"] + [f"{v}{unit}" for v in values]
+        out.append(Table(f"by_{cond}", title, header, rows,
+                         [f"{vel[1]} (m/s) of the fused estimate, mean over the logs with each "
+                          f"{cond.replace('_', ' ')} value (± std across logs)."],
+                         notes.lines(), tex=False))
+    return out

@@ -52,7 +52,11 @@ class _Control(TrackingEstimator, VelocityEstimator):
 
 
 class RandomSelect(_Control):
-    """``n_keep`` of the ORB candidates uniformly at random (seeded, same per log)."""
+    """``n_keep`` of the ORB candidates uniformly at random.
+
+    Seeded with ``seed + trial``: the same draws per log in one trial, other draws in the
+    next, so ``--trials 3`` gives the spread that comes from which subset is kept.
+    """
 
     name = "sel_random"
     description = "control: orb_lk's candidates, n_keep kept at random, then LK"
@@ -60,7 +64,7 @@ class RandomSelect(_Control):
     default_conf = {**_Control.default_conf, "seed": 0}
 
     def _selector_kw(self) -> dict[str, Any]:
-        return {"seed": self.conf["seed"]}
+        return {"seed": self.conf["seed"] + self.trial}
 
 
 class ResponseSelect(_Control):
