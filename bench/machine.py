@@ -13,6 +13,8 @@ from typing import Any
 
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "NUMEXPR_NUM_THREADS")
+#: The count the last :func:`pin_threads` set (None: nothing pinned in this process).
+_PINNED: int | None = None
 
 
 def pin_threads(n: int) -> dict[str, int]:
@@ -21,6 +23,8 @@ def pin_threads(n: int) -> dict[str, int]:
     Environment variables only take effect for libraries not yet loaded, so the CLI
     calls this before importing any method. Returns what was set, for the record.
     """
+    global _PINNED
+    _PINNED = int(n)
     for var in _THREAD_ENV:
         os.environ[var] = str(n)
     import cv2
@@ -35,6 +39,22 @@ def pin_threads(n: int) -> dict[str, int]:
     except ImportError:
         pass
     return out
+
+
+def run_threads() -> int:
+    """The run's thread count: what :func:`pin_threads` set, else ``min(2, cpu_count)``.
+
+    Methods with their own thread knob (ONNX Runtime, OpenVINO, torch) use this when
+    their ``threads`` parameter is 0, so every method runs at the run's pinned count.
+    """
+    if _PINNED is not None:
+        return _PINNED
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def resolve_threads(threads: int) -> int:
+    """``threads`` if > 0, else :func:`run_threads` (0 = "the run's pinned count")."""
+    return int(threads) if int(threads) > 0 else run_threads()
 
 
 @lru_cache(maxsize=1)
@@ -67,7 +87,7 @@ def git_commit() -> str | None:
 def package_versions() -> dict[str, str]:
     out = {}
     for dist in ("ofbench", "numpy", "scipy", "opencv-python-headless", "torch",
-                 "onnxruntime", "kornia", "scikit-image"):
+                 "onnxruntime", "openvino", "kornia", "scikit-image"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
