@@ -167,3 +167,18 @@ def test_report_has_a_selection_table_with_a_verdict(tmp_path: Path) -> None:
     md = "\n".join(p.read_text() for p in (tmp_path / "rep").glob("*.md"))
     assert "Selection controls: tiny" in md and "Verdict on Vel. RMSE" in md
     assert "Random-k" in md and "Oracle-k" in md
+
+
+def test_snippet_replaces_only_its_block(tmp_path: Path) -> None:
+    log = make_tiny_log(tmp_path, n_frames=5)
+    run = tmp_path / "myrun"
+    assert main(["run", "--methods", "orb_lk,fpc", "--suite", str(log), "--out", str(run),
+                 "--no-progress", "--warmup", "0", "--no-report"]) == 0
+    doc = tmp_path / "README.md"
+    doc.write_text("intro\n<!-- bench:results myrun -->\nstale 0.123\n"
+                   "<!-- bench:results-end myrun -->\nafter\n")
+    assert main(["report", str(run), "--snippet", str(doc), "--quiet"]) == 0
+    text = doc.read_text()
+    assert text.startswith("intro\n") and text.endswith("after\n") and "stale" not in text
+    assert "| `orb_lk` |" in text and "| `fpc` |" in text and "2 stored results" in text
+    assert main(["report", str(run), "--snippet", str(doc), "--snippet-name", "other"]) == 1

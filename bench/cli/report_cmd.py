@@ -20,11 +20,25 @@ def add_parser(sub) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: RUN_DIR/report)")
     p.add_argument("--quiet", action="store_true", help="do not print the tables")
+    p.add_argument("--snippet", type=Path, default=None, metavar="FILE",
+                   help="only regenerate the marked results block of FILE (e.g. README.md) "
+                        "from this run")
+    p.add_argument("--snippet-name", default=None, metavar="NAME",
+                   help="name of the block in FILE (default: the run folder's name)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from bench.report import write_report
+
+    if args.snippet is not None:
+        from bench.report.snippet import write_snippet
+
+        body = write_snippet(args.run_dir, args.snippet, args.snippet_name)
+        if not args.quiet:
+            print(body)
+        print(f"updated {args.snippet}", file=sys.stderr)
+        return 0
 
     formats = [f.strip() for f in args.format.split(",") if f.strip()]
     res = write_report(args.run_dir, args.out, formats=formats, figures=args.figures)
