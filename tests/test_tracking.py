@@ -182,3 +182,18 @@ def test_snippet_replaces_only_its_block(tmp_path: Path) -> None:
     assert text.startswith("intro\n") and text.endswith("after\n") and "stale" not in text
     assert "| `orb_lk` |" in text and "| `fpc` |" in text and "2 stored results" in text
     assert main(["report", str(run), "--snippet", str(doc), "--snippet-name", "other"]) == 1
+
+
+def test_threshold_tuning_reports_whether_tau_moves(tmp_path: Path) -> None:
+    from methods.ours.tune import main as tune_main
+
+    log = make_tiny_log(tmp_path, n_frames=8)
+    meta = json.loads((log / "meta.json").read_text())
+    (log / "meta.json").write_text(json.dumps({**meta, "split": "train"}))
+    out = tmp_path / "tune.json"
+    assert tune_main(["--suite", "none", "--logs", str(log), "--n-target", "20", "400",
+                      "--alpha", "1e-3", "--tau0", "0.65", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert len(res["grid"]) == 2 and res["best"] in res["grid"]
+    for r in res["grid"]:
+        assert 0.0 <= r["tau_at_bound_frac"] <= 1.0 and r["kept_mean"] > 0

@@ -95,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--alpha", type=float, nargs="+", default=[1e-4, 5e-4, 2e-3])
     p.add_argument("--tau0", type=float, nargs="+", default=[0.5, 0.65])
     p.add_argument("--max-logs", type=int, default=None)
+    p.add_argument("--max-at-bound", type=float, default=0.2,
+                   help="a setting regulates if tau sits at a bound for at most this fraction "
+                        "of frames (Algorithm 1 must move tau, not pin it)")
+    p.add_argument("--json", type=Path, default=None, help="write the grid's results here")
     args = p.parse_args(argv)
     paths = [Path(x) for x in args.logs]
     if args.suite != "none":
@@ -114,21 +118,38 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for tau0, n_target, alpha in grid:
         conf = {**est.conf, "tau0": tau0, "n_target": n_target, "alpha": alpha}
-        mv, fv, ns = [], [], []
+        mv, fv, ns, at_bound, tau_sd = [], [], [], [], []
         for flight, recs in data:
             ms = replay(recs, flight.frame_t_ns, conf)
             m = evaluate(run_backend(flight, ms), flight.groundtruth)
             mv.append(m["meas_vel_rmse_mps"])
             fv.append(m["vel_rmse_mps"])
             ns.append(np.mean([x.n_selected for x in ms[1:]]))
-        rows.append((float(np.mean(mv)), float(np.mean(fv)), float(np.mean(ns)), tau0,
-                     n_target, alpha))
+            taus = np.array([x.diagnostics["tau"] for x in ms[2:]])
+            at_bound.append(float(np.mean((taus <= conf["tau_min"] + 1e-9)
+                                          | (taus >= conf["tau_max"] - 1e-9))))
+            tau_sd.append(float(taus.std()))
+        rows.append({"tau0": tau0, "n_target": n_target, "alpha": alpha,
+                     "meas_vel_rmse_mps": float(np.mean(mv)), "vel_rmse_mps": float(np.mean(fv)),
+                     "kept_mean": float(np.mean(ns)), "tau_at_bound_frac": float(np.mean(at_bound)),
+                     "tau_std": float(np.mean(tau_sd))})
+        r = rows[-1]
         print(f"tau0={tau0:.2f} N_target={n_target:4d} alpha={alpha:.0e}: meas vel RMSE "
-              f"{rows[-1][0]:.4f} m/s, fused {rows[-1][1]:.4f} m/s, mean kept "
-              f"{rows[-1][2]:.0f}", flush=True)
-    best = min(rows)
-    print(f"best (lowest mean meas_vel_rmse_mps): tau0={best[3]} N_target={best[4]} "
-          f"alpha={best[5]}")
+              f"{r['meas_vel_rmse_mps']:.4f} m/s, fused {r['vel_rmse_mps']:.4f} m/s, mean kept "
+              f"{r['kept_mean']:.0f}, tau at a bound {r['tau_at_bound_frac']:.0%} of frames, "
+              f"tau sd {r['tau_std']:.3f}", flush=True)
+    moving = [r for r in rows if r["tau_at_bound_frac"] <= args.max_at_bound]
+    pool = moving or rows
+    best = min(pool, key=lambda r: r["vel_rmse_mps"])
+    print(f"best ({'among settings where tau moves' if moving else 'no setting moves tau'}; "
+          f"lowest mean fused vel_rmse_mps): tau0={best['tau0']} N_target={best['n_target']} "
+          f"alpha={best['alpha']}")
+    if args.json:
+        import json
+
+        args.json.write_text(json.dumps({"logs": [f.name for f, _ in data], "grid": rows,
+                                         "best": best, "max_at_bound": args.max_at_bound},
+                                        indent=1))
     return 0
 
 
