@@ -12,6 +12,9 @@ One flight is one folder::
     groundtruth.csv   t_ns,p_x_m,p_y_m,p_z_m,q_w,q_x,q_y,q_z[,v_x_mps,v_y_mps,v_z_mps]
                       pose of the body in the mocap frame M; calib.json's mocap entry
                       maps M to the world W
+    truth.npz         optional, generated logs only: noise-free geometry for exact
+                      flow labels (camera poses at the frame times, camera model, scene
+                      boxes); read by :mod:`bench.exactflow`, never validated here
 
 All timestamps are int64 ns on one clock, strictly increasing per file. Opening a log
 validates everything except pixel data (PNG headers are checked: size and 8-bit gray);
@@ -47,6 +50,8 @@ RANGE_COLUMNS = ("t_ns", "range_m")
 GT_COLUMNS = ("t_ns", "p_x_m", "p_y_m", "p_z_m", "q_w", "q_x", "q_y", "q_z")
 GT_VEL_COLUMNS = ("v_x_mps", "v_y_mps", "v_z_mps")
 FRAME_COLUMNS = ("t_ns", "file")
+#: Optional noise-free truth of a generated log (see :func:`write_truth`).
+TRUTH_FILE = "truth.npz"
 
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -83,7 +88,8 @@ class LogWriter:
         self._frames.append((int(t_ns), name))
 
     def close(self, *, imu: tuple[np.ndarray, np.ndarray], range_: tuple[np.ndarray, np.ndarray],
-              groundtruth: tuple[np.ndarray, np.ndarray]) -> Path:
+              groundtruth: tuple[np.ndarray, np.ndarray],
+              truth: Mapping[str, np.ndarray] | None = None) -> Path:
         """Write the sensor tables and move the log into place.
 
         Each table is ``(t_ns int64 (N,), values (N, C))``, timestamps kept as integers
@@ -93,6 +99,7 @@ class LogWriter:
             imu: values ``(N, 6)``: gyro rad/s then accel m/s^2, body frame.
             range_: values ``(M, 1)`` or ``(M,)``: range in metres.
             groundtruth: values ``(K, 7)`` (p, q_wxyz) or ``(K, 10)`` (+ v), mocap frame.
+            truth: optional arrays written to ``truth.npz`` (:func:`write_truth`).
         """
         _write_table(self.tmp / "frames.csv", FRAME_COLUMNS,
                      [f"{t},{f}" for t, f in self._frames])
@@ -102,6 +109,8 @@ class LogWriter:
         _write_numeric(self.tmp / "groundtruth.csv", gt_cols, *groundtruth, "%.9g")
         _write_json(self.tmp / "calib.json", self.calib.to_dict())
         _write_json(self.tmp / "meta.json", self.meta)
+        if truth is not None:
+            write_truth(self.tmp / TRUTH_FILE, truth)
         if self.path.exists():
             _rmtree(self.path)
         os.replace(self.tmp, self.path)
@@ -113,6 +122,38 @@ class LogWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is not None and self.tmp.exists():
             _rmtree(self.tmp)
+
+
+def write_truth(path: str | os.PathLike, arrays: Mapping[str, np.ndarray]) -> None:
+    """Write ``arrays`` as an ``.npz`` that ``np.load`` reads, byte-identical per content.
+
+    ``np.savez`` stamps the current time into the zip entries; here every entry gets a
+    fixed date, so the same log generated twice gives the same bytes.
+    """
+    import io
+    import zipfile
+
+    tmp = Path(str(path) + ".tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for key in sorted(arrays):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asarray(arrays[key]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, buf.getvalue(), compresslevel=1)
+    os.replace(tmp, path)
+
+
+def read_truth(folder: str | os.PathLike) -> dict[str, np.ndarray] | None:
+    """The arrays of a log folder's optional ``truth.npz``, or None when it has none."""
+    p = Path(folder) / TRUTH_FILE
+    if not p.is_file():
+        return None
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise LogError(f"{p}: unreadable truth file ({exc})") from exc
 
 
 def _rmtree(path: Path) -> None:

@@ -23,7 +23,12 @@ from bench.synth.sensors import imu_samples, mocap_samples, range_samples
 
 log = logging.getLogger(__name__)
 
-PHENOMENA = ("shadow", "specular", "lowtexture", "repetitive", "objects", "flicker")
+PHENOMENA = ("shadow", "specular", "lowtexture", "repetitive", "objects", "flicker",
+             "clutter", "person_shadow", "moving_object", "autoexposure")
+#: AE hunting (``autoexposure``): mean jumps per second and their size (stops, +-).
+AE_JUMP_RATE_HZ = 0.6
+AE_JUMP_STOPS = (0.5, 1.0)
+_TRUTH_RATE_HZ = 1000.0  # dense noise-free camera poses in truth.npz (for map_t)
 T0_NS = 1_700_000_000_000_000_000  # epoch-like start: exercises int64 timestamps
 _FRAME_START_S = 0.1  # first frame; sensors start at 0 s
 
@@ -99,6 +104,71 @@ def _ns(t0_ns: int, t_s: np.ndarray) -> np.ndarray:
     return t0_ns + np.rint(np.asarray(t_s) * 1e9).astype(np.int64)
 
 
+def ae_jump_schedule(seed: int, duration_s: float) -> list[tuple[float, float]]:
+    """``[(t_s, factor)]``: when the hunting AE jumps and by what exposure x gain factor.
+
+    Jump times are a Poisson process (:data:`AE_JUMP_RATE_HZ`); each jump is
+    ``2^(+-U(AE_JUMP_STOPS))``, i.e. 0.5-1 stop brighter or darker. The same seed gives
+    the same jumps at every camera rate (times are in seconds, not frames).
+    """
+    rng = np.random.default_rng([seed, 0xAE])
+    out, t = [], 0.0
+    while True:
+        t += float(rng.exponential(1.0 / AE_JUMP_RATE_HZ))
+        if t >= duration_s:
+            return out
+        stops = float(rng.uniform(*AE_JUMP_STOPS)) * (1 if rng.uniform() < 0.5 else -1)
+        out.append((t, 2.0**stops))
+
+
+def flight_truth(spec: FlightSpec, motion, scene, t_frames_ns: np.ndarray,
+                 exposures: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Noise-free geometry of a flight, the content of ``truth.npz`` (bench.exactflow).
+
+    Keys (world frame W, z up; camera frame per docs/conventions.md):
+        ``frame_t_ns (F,)``; ``R_world_camera (F, 3, 3)`` and ``c_world_m (F, 3)``: camera
+        pose at each frame's exposure mid-point; ``dense_t_ns (M,)``,
+        ``dense_q_world_camera_xyzw (M, 4)``, ``dense_c_world_m (M, 3)``: the same at
+        1 kHz over the flight; ``K (3, 3)``, ``distortion (5,)`` (k1 k2 p1 p2 k3, OpenCV
+        model on normalised coordinates), ``image_size (2,)`` (width, height);
+        ``boxes (B, 6)``: static boxes ``x y a b h yaw`` (centre m, half sizes m, height
+        m, yaw rad) on the floor plane z = 0; ``moving_box_at_frames (F, 6)`` or
+        ``(0, 6)``: the moving object, for reference only; ``exposure_s (F,)``,
+        ``gain (F,)`` when given.
+    """
+    from scipy.spatial.transform import Rotation
+
+    cam = spec.camera
+    calib = cam.calib()
+    R_bc = calib.R_body_camera
+
+    def pose(t_s: np.ndarray):
+        return motion.rotation(t_s).as_matrix() @ R_bc, motion.kinematics(t_s)[0]
+
+    t_f = (np.asarray(t_frames_ns) - T0_NS) * 1e-9
+    R_f, c_f = pose(t_f)
+    t_d = np.arange(0.0, float(motion.duration_s), 1.0 / _TRUTH_RATE_HZ)
+    R_d, c_d = pose(t_d)
+    boxes = np.array([[b.x, b.y, b.a, b.b, b.h, b.yaw] for b in scene.static_boxes()],
+                     dtype=np.float64).reshape(-1, 6)
+    moving = np.zeros((0, 6))
+    if scene.mover is not None:
+        bs = [scene.mover.box_at(float(t)) for t in t_f]
+        moving = np.array([[b.x, b.y, b.a, b.b, b.h, b.yaw] for b in bs])
+    out = {"format": np.array("ofbench-truth 1"), "frame_t_ns": np.asarray(t_frames_ns,
+                                                                           np.int64),
+           "R_world_camera": R_f, "c_world_m": c_f, "dense_t_ns": _ns(T0_NS, t_d),
+           "dense_q_world_camera_xyzw": Rotation.from_matrix(R_d).as_quat(),
+           "dense_c_world_m": c_d, "K": calib.K, "distortion": np.array(calib.distortion,
+                                                                        np.float64),
+           "image_size": np.array([cam.width, cam.height], np.int64), "boxes": boxes,
+           "moving_box_at_frames": moving}
+    if exposures is not None:
+        out["exposure_s"] = exposures[:, 0]
+        out["gain"] = exposures[:, 1]
+    return out
+
+
 def generate_log(spec: FlightSpec, path: str | Path, *,
                  progress: Callable[[int, int], None] | None = None) -> Path:
     """Render and write one log; returns its folder.
@@ -160,10 +230,13 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
         "altitude_for_eq16": "range_m is along the sensor axis; altitude = range * cos(tilt)",
     }
     exposures = []
+    ae_jumps = ae_jump_schedule(spec.seed, duration) if "autoexposure" in spec.phenomena else []
     path = Path(path)
     with LogWriter(path, calib=calib, meta=meta) as writer:
         for k, t_ns in enumerate(t_frames_ns.tolist()):
             t_mid = (t_ns - T0_NS) * 1e-9
+            while ae_jumps and ae_jumps[0][0] <= t_mid:  # the AE loop's register jumps
+                renderer.ae_value *= ae_jumps.pop(0)[1]
             T, gain = renderer.exposure()
             R_ends, c_ends = cam_pose(np.array([t_mid - T / 2, t_mid + T / 2]))
             Hs = [ph.H_of(renderer, R_ends[i], c_ends[i]) for i in range(2)]
@@ -208,4 +281,5 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
                                      "parameters": spec.to_dict(), "imu_biases": biases}
         return writer.close(imu=(_ns(T0_NS, imu_t), imu),
                             range_=(_ns(T0_NS, rng_t[valid]), r[valid]),
-                            groundtruth=(_ns(T0_NS, mc_t), gt))
+                            groundtruth=(_ns(T0_NS, mc_t), gt),
+                            truth=flight_truth(spec, motion, scene, t_frames_ns, ex))

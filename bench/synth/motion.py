@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from bench.errors import DatasetError
 from bench.frames import GRAVITY_WORLD_MPS2
 
-KINDS = ("line1d", "line2d", "circle", "spiral")
+KINDS = ("line1d", "line2d", "circle", "spiral", "aggressive")
 _RATE_STEP_S = 5e-4  # central-difference half step for body rates
 
 
@@ -28,21 +28,22 @@ class MotionParams:
     """A commanded flight (thesis section 3.3).
 
     Attributes:
-        kind: ``line1d``, ``line2d``, ``circle`` or ``spiral``.
+        kind: ``line1d``, ``line2d``, ``circle``, ``spiral`` or ``aggressive``.
         speed_mps: commanded speed: peak speed of a back-and-forth, cruise speed of a
-            circle or spiral (horizontal).
+            circle or spiral, rms speed of an aggressive path (horizontal).
         duration_s: flight length, including the initial hover.
         altitude_m: mean height of the body above the ground plane z = 0.
         hover_s: hover before the ramp starts.
         ramp_s: smooth-step (C3, septic) ramp from hover to the commanded motion.
-        amplitude_m: back-and-forth half-stroke (line1d along x; line2d x, y = half).
+        amplitude_m: back-and-forth half-stroke (line1d along x; line2d x, y = half);
+            largest excursion per horizontal axis of an aggressive path.
         radius_m: circle / spiral radius.
         spiral_dz_m: spiral altitude half-range (altitude_m +- spiral_dz_m).
         spiral_period_s: period of the spiral's up-and-down.
         yaw_rad: held yaw (line1d, line2d) or offset from the heading (circle, spiral).
         jitter_pos_m: rms per axis of the smooth position jitter.
         jitter_att_rad: rms per axis of the smooth attitude jitter.
-        seed: seed of the jitter.
+        seed: seed of the jitter (and of an aggressive path's shape).
     """
 
     kind: str
@@ -108,6 +109,49 @@ def body_rates(rotation_fn, t_s: np.ndarray) -> np.ndarray:
     return (r0.inv() * r1).as_rotvec() / (2 * _RATE_STEP_S)
 
 
+class _AggressiveShape:
+    """Shape of an ``aggressive`` path: incommensurate sinusoids in the phase theta.
+
+    x and y are each two sinusoids (relative frequencies 1, 1.4-1.9 and 1.2-1.5,
+    2.1-2.6), z one small one (+- 5 cm), the yaw a sinusoid of +- 0.6 rad: a
+    non-repeating swept path with turns, reversals and changing heading, as in
+    aggressive manual flight in a lab. Per axis the excursion is scaled to ``amp_m``
+    and the base rate so that the rms horizontal speed is the commanded one (the peak
+    is about 1.6x). With 0.6 m excursions, 1.0 m/s gives accelerations up to about
+    4.5 m/s^2 (tilt up to 25 deg) and body rates up to 1.5-2.3 rad/s; 1.5 m/s gives up
+    to about 10 m/s^2 (45 deg) and 4-5 rad/s (seeds 0-2, measured).
+    """
+
+    def __init__(self, seed: int, amp_m: float, speed_mps: float) -> None:
+        rng = np.random.default_rng([seed, 0xA66])  # own stream: jitter draws unchanged
+        self.freq = {0: np.array([1.0, rng.uniform(1.4, 1.9)]),
+                     1: np.array([rng.uniform(1.2, 1.5), rng.uniform(2.1, 2.6)]),
+                     2: np.array([rng.uniform(1.1, 1.5)]), "yaw": np.array([0.9])}
+        self.phase = {k: rng.uniform(0, 2 * np.pi, len(f)) for k, f in self.freq.items()}
+        self.weight = {0: np.array([1.0, 0.3]), 1: np.array([1.0, 0.25]), 2: np.array([1.0]),
+                       "yaw": np.array([1.0])}
+        th = np.linspace(0.0, 400.0, 200_001)  # long enough to bound any flight's span
+        for axis in (0, 1):
+            x = self._sum(axis, th, 1.0)
+            self.weight[axis] = self.weight[axis] * amp_m / np.abs(x).max()
+        self.weight[2] = self.weight[2] * 0.05
+        self.weight["yaw"] = self.weight["yaw"] * 0.6
+        dx = np.gradient(self._sum(0, th, 1.0), th)
+        dy = np.gradient(self._sum(1, th, 1.0), th)
+        self.omega = speed_mps / float(np.sqrt(np.mean(dx**2 + dy**2)))  # rad/s of theta
+
+    def _sum(self, key, th: np.ndarray, _unused: float) -> np.ndarray:
+        return (self.weight[key] * np.sin(np.outer(th, self.freq[key]) + self.phase[key])).sum(1)
+
+    def jets(self, key, th: np.ndarray, thd: np.ndarray, thdd: np.ndarray):
+        """``(x, x', x'')`` of one axis (or the yaw) from the phase jet."""
+        out = [np.zeros_like(th) for _ in range(3)]
+        for w, f, ph in zip(self.weight[key], self.freq[key], self.phase[key], strict=True):
+            for i, v in enumerate(_sin_jet(w, f * th, f * thd, f * thdd, ph)):
+                out[i] = out[i] + v
+        return out
+
+
 class Motion:
     """Evaluates a :class:`MotionParams` flight at arbitrary times (seconds from start)."""
 
@@ -121,6 +165,8 @@ class Motion:
         # Jitter: three sinusoids per axis, amplitudes scaled to the requested rms.
         self._jp = self._jitter_terms(rng, params.jitter_pos_m, (0.15, 1.2))
         self._ja = self._jitter_terms(rng, params.jitter_att_rad, (0.4, 3.0))
+        self._aggr = (_AggressiveShape(params.seed, params.amplitude_m, params.speed_mps)
+                      if params.kind == "aggressive" else None)
 
     @property
     def kind(self) -> str:
@@ -172,6 +218,10 @@ class Motion:
             th = self._phase(t, p.speed_mps / np.hypot(ax, 2 * ay))
             add(0, _sin_jet(ax, *th))
             add(1, _sin_jet(ay, 2 * th[0], 2 * th[1], 2 * th[2]))
+        elif p.kind == "aggressive":
+            th = self._phase(t, self._aggr.omega)
+            for axis in range(3):
+                add(axis, self._aggr.jets(axis, *th))
         else:
             th = self._phase(t, p.speed_mps / p.radius_m)
             add(0, _sin_jet(p.radius_m, *th, phase=np.pi / 2))
@@ -191,6 +241,8 @@ class Motion:
         if p.kind in ("circle", "spiral"):
             th = self._phase(t, p.speed_mps / p.radius_m)[0]
             return th + np.pi / 2 + p.yaw_rad  # body x along the velocity (counter-clockwise)
+        if p.kind == "aggressive":
+            return p.yaw_rad + self._aggr.jets("yaw", *self._phase(t, self._aggr.omega))[0]
         return np.full_like(t, p.yaw_rad)
 
     def rotation(self, t_s: np.ndarray) -> Rotation:

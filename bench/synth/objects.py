@@ -1,4 +1,9 @@
-"""Small 3-D objects on the floor (boxes): parallax that breaks the planar-scene model.
+"""3-D objects on the floor (boxes): parallax that breaks the planar-scene model.
+
+Two static sets exist: ``objects`` (3-15 cm tall, small) and ``clutter`` (lab boxes and
+crates 0.1-0.5 m tall, 12-40 cm wide: at 1 m altitude a 0.5 m top is twice as close as
+the floor, so its image motion is twice the floor's). A moving box (``moving_object``,
+:mod:`bench.synth.phenomena`) is drawn by the same code at a different pose per sub-frame.
 
 Every visible face is a plane, rendered through its own plane-induced homography and
 composited with an anti-aliased coverage mask (painter's order: far boxes first, sides
@@ -51,18 +56,30 @@ class Box:
         return out
 
 
-def place_boxes(path_xy: np.ndarray, rng: np.random.Generator, n: int = 5) -> list[Box]:
-    """Boxes near the flight path (so the camera passes over them), not overlapping."""
+def place_boxes(path_xy: np.ndarray, rng: np.random.Generator, n: int = 5, *,
+                half_size_m: tuple[float, float] = (0.04, 0.10),
+                height_m: tuple[float, float] = (0.03, 0.15),
+                offset_m: float = 0.35, avoid: tuple[Box, ...] = ()) -> list[Box]:
+    """Boxes near the flight path (so the camera passes over them), not overlapping.
+
+    Args:
+        path_xy: ``(N, 2)`` world XY (m) of the flight path.
+        n: boxes wanted (fewer when no free spot is found in ``50 n`` draws).
+        half_size_m: range of the half sizes ``a, b`` (m), drawn uniformly.
+        height_m: range of the heights (m), drawn uniformly.
+        offset_m: box centres lie within this (m, per axis) of a path point.
+        avoid: boxes already on the floor (the new ones keep clear of them too).
+    """
     boxes: list[Box] = []
     for _ in range(50 * n):
         if len(boxes) == n:
             break
-        x, y = path_xy[rng.integers(len(path_xy))] + rng.uniform(-0.35, 0.35, 2)
-        a, b = rng.uniform(0.04, 0.10, 2)
-        cand = Box(float(x), float(y), float(a), float(b), float(rng.uniform(0.03, 0.15)),
+        x, y = path_xy[rng.integers(len(path_xy))] + rng.uniform(-offset_m, offset_m, 2)
+        a, b = rng.uniform(*half_size_m, 2)
+        cand = Box(float(x), float(y), float(a), float(b), float(rng.uniform(*height_m)),
                    float(rng.uniform(0, np.pi)))
         if all(np.hypot(cand.x - o.x, cand.y - o.y) > 1.5 * (max(cand.a, cand.b) + max(o.a, o.b))
-               for o in boxes):
+               for o in (*avoid, *boxes)):
             boxes.append(cand)
     return boxes
 
@@ -70,15 +87,22 @@ def place_boxes(path_xy: np.ndarray, rng: np.random.Generator, n: int = 5) -> li
 class BoxRenderer:
     """Composites boxes into canvas renders of the floor."""
 
-    def __init__(self, boxes: list[Box], rng: np.random.Generator) -> None:
-        self.boxes = boxes
-        pattern = printed_mat(_FACE_TEXELS * 4, _BOX_PATTERN_SEED)
+    def __init__(self, boxes: list[Box], rng: np.random.Generator, *,
+                 face_texels: int = _FACE_TEXELS) -> None:
+        self.boxes = list(boxes)
+        pattern = printed_mat(face_texels * 4, _BOX_PATTERN_SEED)
         self.textures = []
         for _ in boxes:  # a different crop of the print per box, sides shaded darker
-            i, j = rng.integers(0, _FACE_TEXELS * 3, 2)
+            i, j = rng.integers(0, face_texels * 3, 2)
             self.textures.append(np.ascontiguousarray(
-                pattern[i:i + _FACE_TEXELS, j:j + _FACE_TEXELS]))
-        self._ones = np.ones((_FACE_TEXELS, _FACE_TEXELS), np.float32)
+                pattern[i:i + face_texels, j:j + face_texels]))
+        self._ones = {face_texels: np.ones((face_texels, face_texels), np.float32)}
+
+    def extend(self, other: BoxRenderer) -> None:
+        """Add another set's boxes (drawn together, in one painter's order)."""
+        self.boxes += other.boxes
+        self.textures += other.textures
+        self._ones.update(other._ones)
 
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         """Floor height (m) under points ``xy (N, 2)``: box tops or 0."""
@@ -88,15 +112,24 @@ class BoxRenderer:
         return h
 
     def composite(self, img: np.ndarray, K: np.ndarray, R_world_camera: np.ndarray,
-                  c_world_m: np.ndarray) -> None:
-        """Draw the visible faces into ``img`` (canvas radiance, in place)."""
+                  c_world_m: np.ndarray, extra: tuple[tuple[Box, np.ndarray], ...] = ()) -> None:
+        """Draw the visible faces into ``img`` (canvas radiance, in place).
+
+        ``extra``: ``(box, face texture)`` pairs posed for this instant (moving objects),
+        sorted into the same painter's order as the static boxes.
+        """
         R_cw = R_world_camera.T
-        order = sorted(range(len(self.boxes)), key=lambda k: -np.hypot(
-            self.boxes[k].x - c_world_m[0], self.boxes[k].y - c_world_m[1]))
+        items = list(zip(self.boxes, self.textures, strict=True)) + list(extra)
+        order = sorted(range(len(items)), key=lambda k: -np.hypot(
+            items[k][0].x - c_world_m[0], items[k][0].y - c_world_m[1]))
         H_img, W_img = img.shape
-        s = 1.0 / _FACE_TEXELS
         for k in order:
-            for o, e1, e2, n in self.boxes[k].faces():
+            box, tex = items[k]
+            s = 1.0 / tex.shape[0]
+            ones = self._ones.get(tex.shape[0])
+            if ones is None:
+                ones = self._ones[tex.shape[0]] = np.ones(tex.shape, np.float32)
+            for o, e1, e2, n in box.faces():
                 if np.dot(n, c_world_m - (o + 0.5 * (e1 + e2))) <= 0:
                     continue  # back face
                 corners = np.array([o, o + e1, o + e1 + e2, o + e2])
@@ -114,9 +147,9 @@ class BoxRenderer:
                 H = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1.0]]) @ H
                 size = (x1 - x0, y1 - y0)
                 shade = 1.0 if n[2] > 0.5 else 0.65  # sides get less of the overhead light
-                face = cv2.warpPerspective(self.textures[k], H, size, flags=cv2.INTER_LINEAR,
+                face = cv2.warpPerspective(tex, H, size, flags=cv2.INTER_LINEAR,
                                            borderMode=cv2.BORDER_REPLICATE)
-                mask = cv2.warpPerspective(self._ones, H, size, flags=cv2.INTER_LINEAR,
+                mask = cv2.warpPerspective(ones, H, size, flags=cv2.INTER_LINEAR,
                                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 roi = img[y0:y1, x0:x1]
                 roi += mask * (shade * face - roi)

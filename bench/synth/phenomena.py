@@ -11,6 +11,16 @@ Each phenomenon is physically motivated and switched on by name (``FlightSpec.ph
   the per-frame image motion: the aperture / aliasing trap of trackers.
 * ``objects``: small boxes on the floor; parallax breaks the plane-induced homography.
 * ``flicker``: mains light modulation at 100 Hz (in :mod:`bench.synth.render`).
+* ``clutter``: lab boxes and crates 0.1-0.5 m tall (at 1 m altitude their tops move up
+  to twice as fast in the image as the floor); the range sensor reads their tops.
+* ``person_shadow``: a person (1.75 m tall) walks at about 1 m/s between a side light
+  (a window or wall lamp, 2.4 m high, 3 m from the flight area) and the flight area;
+  the large soft shadow sweeps across the floor independently of the drone.
+* ``moving_object``: a low textured box (a floor robot) drives straight across the
+  flight area at 0.2-0.5 m/s: features on it move with it, not with the floor.
+* ``autoexposure``: the AE loop hunts: at random times (Poisson) its exposure x gain
+  product jumps by 0.5-1 stop, then the loop pulls it back over a few frames (in
+  :mod:`bench.synth.generate`).
 """
 
 from __future__ import annotations
@@ -49,11 +59,28 @@ class Scene:
         if "repetitive" in on:
             self.albedo = repetitive_patches(self.albedo, path, extra)
         self.boxes = None
-        if "objects" in on:
-            from bench.synth.objects import BoxRenderer, place_boxes
+        from bench.synth.objects import BoxRenderer, place_boxes
 
+        if "objects" in on:
             self.boxes = BoxRenderer(place_boxes(path, extra), extra)
             self.height_fn = self.boxes.height_at
+        if "clutter" in on:
+            r_cl = np.random.default_rng([spec.seed, 0xC1])  # own stream: objects unchanged
+            tall = BoxRenderer(place_boxes(path, r_cl, n=CLUTTER_N, half_size_m=(0.06, 0.20),
+                                           height_m=CLUTTER_HEIGHT_M, offset_m=0.45,
+                                           avoid=tuple(self.boxes.boxes if self.boxes else ())),
+                               r_cl, face_texels=256)
+            if self.boxes is None:
+                self.boxes = tall
+            else:
+                self.boxes.extend(tall)
+            self.height_fn = self.boxes.height_at
+        self.mover = None
+        if "moving_object" in on:
+            self.mover = MovingBox(path, np.random.default_rng([spec.seed, 0x30B]))
+        self.person = None
+        if "person_shadow" in on:
+            self.person = WalkingPerson(np.random.default_rng([spec.seed, 0x9E5]))
         self.specular = "specular" in on
         self.spec_gain = 0.8  # peak highlight relative to a white diffuse floor
         self.spec_exponent = 250.0
@@ -65,8 +92,17 @@ class Scene:
         self._motion = None
 
     def bind_motion(self, motion) -> None:
-        """The flight, for phenomena that depend on the drone's own pose (its shadow)."""
+        """The flight, for phenomena that depend on the drone's own pose (its shadow) or
+        on the flight's timing (the walking person, the moving object)."""
         self._motion = motion
+        if self.person is not None:
+            self.person.bind(motion)
+        if self.mover is not None:
+            self.mover.bind(motion)
+
+    def static_boxes(self) -> list:
+        """Boxes that stand still on the floor (``objects`` and ``clutter``)."""
+        return [] if self.boxes is None else list(self.boxes.boxes)
 
     @staticmethod
     def ground_points(renderer: Renderer, H: np.ndarray, step: int = 1) -> np.ndarray:
@@ -120,13 +156,15 @@ class Scene:
 
     def overlay_fn(self, t_sub: np.ndarray, cam_pose):
         """Compositor of 3-D objects into each sub-frame, or None."""
-        if self.boxes is None:
+        if self.boxes is None and self.mover is None:
             return None
         R_sub, c_sub = cam_pose(t_sub)
-        boxes = self.boxes
+        boxes = self.boxes if self.boxes is not None else self.mover.renderer
+        mover = self.mover
 
         def overlay(img: np.ndarray, H: np.ndarray, K: np.ndarray, i: int) -> None:
-            boxes.composite(img, K, R_sub[i], c_sub[i])
+            extra = () if mover is None else ((mover.box_at(float(t_sub[i])), mover.texture),)
+            boxes.composite(img, K, R_sub[i], c_sub[i], extra)
 
         return overlay
 
@@ -143,7 +181,7 @@ class Scene:
     def lighting(self, renderer: Renderer, radiance: np.ndarray, R_world_camera: np.ndarray,
                  c_world_m: np.ndarray, t_s: float) -> np.ndarray:
         """Radiance with shadow and specular highlights applied (canvas pixels)."""
-        if not (self.shadow or self.specular):
+        if not (self.shadow or self.specular or self.person is not None):
             return radiance
         # Light varies smoothly (penumbrae of centimetres): evaluate on 4x4 blocks.
         step = 4
@@ -164,7 +202,111 @@ class Scene:
             if shadowed is not None:
                 spec = spec * (1.0 - shadowed)
             radiance = radiance + full(spec)
+        if self.person is not None:
+            radiance = radiance * full(1.0 - self.person.light_fraction
+                                       * self.person.occlusion(g, t_s))
         return radiance
+
+
+CLUTTER_N = 4
+CLUTTER_HEIGHT_M = (0.10, 0.50)
+
+
+class WalkingPerson:
+    """A person walking between a side light and the flight area (``person_shadow``).
+
+    Geometry (world frame, metres): the side light (a window or wall lamp, an area
+    source of radius ``light_radius_m``) hangs ``light_height_m`` up, ``light_dist_m``
+    from where the drone is at the crossing time ``t_cross_s``, at a random azimuth. The
+    person is a vertical cylinder (radius ``radius_m``, height ``height_m``) walking at
+    ``speed_mps`` (0.9-1.3 m/s) on a straight line perpendicular to the light direction,
+    ``walk_dist_m`` (1.0-1.8 m) from the light, so the body stays 1.2-2 m from the drone
+    while its shadow, cast away from the light, reaches ``walk_dist_m * Lz / (Lz - h)``
+    (3.7x) as far: over the flight area. The light gives ``light_fraction`` (0.35) of the
+    floor irradiance, so the umbra is 35 % darker; its penumbra is tens of centimetres
+    wide (area source far from the occluder). Only the shadow is rendered, not the body;
+    the ceiling lamp's shadow of the person is not modelled.
+    """
+
+    light_fraction = 0.35
+    light_height_m = 2.4
+    light_dist_m = 3.0
+    light_radius_m = 0.15
+    radius_m = 0.2
+    height_m = 1.75
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.azimuth = float(rng.uniform(0, 2 * np.pi))
+        self.walk_dist_m = float(rng.uniform(1.0, 1.8))
+        self.speed_mps = float(rng.uniform(0.9, 1.3)) * (1 if rng.uniform() < 0.5 else -1)
+        self.cross_fraction = float(rng.uniform(0.3, 0.7))
+        self.light_w = None
+
+    def bind(self, motion) -> None:
+        self.t_cross_s = self.cross_fraction * float(motion.duration_s)
+        aim = motion.kinematics(np.array([self.t_cross_s]))[0][0, :2]
+        self.dir_w = np.array([np.cos(self.azimuth), np.sin(self.azimuth)])  # light -> aim
+        self.light_w = np.array([*(aim - self.light_dist_m * self.dir_w), self.light_height_m])
+        self.cross_w = self.light_w[:2] + self.walk_dist_m * self.dir_w
+        self.walk_dir_w = np.array([-self.dir_w[1], self.dir_w[0]])
+
+    def position(self, t_s: float) -> np.ndarray:
+        """``(2,)`` world XY (m) of the person's axis at ``t_s``."""
+        return self.cross_w + self.walk_dir_w * self.speed_mps * (t_s - self.t_cross_s)
+
+    def occlusion(self, g_xy: np.ndarray, t_s: float) -> np.ndarray:
+        """Fraction (0..1) of the side light the person hides from floor points ``g_xy``.
+
+        The ray from a floor point g to the light is ``g + s (L - g)``; it passes the
+        cylinder for ``s <= h / Lz``. Its horizontal closest approach to the axis at
+        parameter s* gives the signed distance; the area light blurs the edge over
+        ``s* light_radius`` in the occluder's plane (0 at the feet: a contact shadow).
+        """
+        L = self.light_w
+        q = self.position(t_s)
+        d = L[:2] - g_xy
+        s_max = min(self.height_m / L[2], 1.0)
+        s = np.clip(((q - g_xy) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-9), 0.0, s_max)
+        dist = np.linalg.norm(g_xy + s[..., None] * d - q, axis=-1) - self.radius_m
+        soft = np.maximum(s * self.light_radius_m, 1e-3)
+        return np.clip(0.5 - dist / (2 * soft), 0.0, 1.0)
+
+
+class MovingBox:
+    """A floor robot (``moving_object``): a low textured box driving in a straight line.
+
+    Half sizes 0.10-0.16 m, height 0.04-0.09 m, speed 0.2-0.5 m/s along its heading, at
+    a random direction through a point near the flight path, which it passes at
+    30-70 % of the flight. Motion blur follows from drawing it at each sub-frame's time.
+    The range sensor does not see it (it models static heights only).
+    """
+
+    def __init__(self, path_xy: np.ndarray, rng: np.random.Generator) -> None:
+        from bench.synth.objects import BoxRenderer
+
+        self.through_w = path_xy[rng.integers(len(path_xy))] + rng.uniform(-0.2, 0.2, 2)
+        self.heading = float(rng.uniform(0, 2 * np.pi))
+        self.speed_mps = float(rng.uniform(0.2, 0.5))
+        self.half_m = tuple(float(x) for x in rng.uniform(0.10, 0.16, 2))
+        self.height_m = float(rng.uniform(0.04, 0.09))
+        self.cross_fraction = float(rng.uniform(0.3, 0.7))
+        self.renderer = BoxRenderer([self.box_at(0.0, t_pass_s=0.0)], rng, face_texels=128)
+        self.texture = self.renderer.textures[0]
+        self.renderer.boxes, self.renderer.textures = [], []  # drawn via ``extra`` only
+        self.t_pass_s = 0.0
+
+    def bind(self, motion) -> None:
+        self.t_pass_s = self.cross_fraction * float(motion.duration_s)
+
+    def box_at(self, t_s: float, t_pass_s: float | None = None):
+        """The box posed at ``t_s`` (world frame)."""
+        from bench.synth.objects import Box
+
+        tp = self.t_pass_s if t_pass_s is None else t_pass_s
+        c = self.through_w + self.speed_mps * (t_s - tp) * np.array(
+            [np.cos(self.heading), np.sin(self.heading)])
+        return Box(float(c[0]), float(c[1]), self.half_m[0], self.half_m[1], self.height_m,
+                   self.heading)
 
 
 def _patch_mask(shape: tuple[int, int], path_xy: np.ndarray, rng: np.random.Generator, *,

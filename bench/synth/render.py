@@ -197,10 +197,16 @@ class Renderer:
         return cv2.remap(canvas, *self.maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
     # ---------------------------------------------------------------- sensor
+    @property
+    def exposure_cap_s(self) -> float:
+        """Longest exposure (s): the sensor's, or 95 % of the frame period at high rates
+        (a global-shutter sensor cannot expose longer than a frame; 7.9 ms at 120 Hz)."""
+        return min(self.cam.exposure_max_s, 0.95 / self.cam.rate_hz)
+
     def exposure(self) -> tuple[float, float]:
         """``(T_exp s, analogue gain >= 1)`` the AE chose for the next frame."""
         cam = self.cam
-        T = float(np.clip(self.ae_value, cam.exposure_min_s, cam.exposure_max_s))
+        T = float(np.clip(self.ae_value, cam.exposure_min_s, self.exposure_cap_s))
         gain = float(np.clip(self.ae_value / T, 1.0, cam.gain_max))
         return T, gain
 
@@ -227,7 +233,7 @@ class Renderer:
         measured = max(float(img.mean()), 0.5)
         step = (cam.ae_target * 255.0 / measured) ** cam.ae_damping
         self.ae_value = float(np.clip(self.ae_value * step, cam.exposure_min_s,
-                                      cam.exposure_max_s * cam.gain_max))
+                                      self.exposure_cap_s * cam.gain_max))
         return img
 
     def _shot_noise(self, mean_e: np.ndarray) -> np.ndarray:

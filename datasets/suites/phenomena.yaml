@@ -1,6 +1,6 @@
 # Robustness: the same flight (2-D back-and-forth at 0.5 m/s over gravel, normal light)
 # with each phenomenon switched on alone, plus the clean reference.
-# 640x400 @ 30 Hz, 8 s each: 7 x 235 = 1645 frames.
+# 640x400 @ 30 Hz, 8 s each: 11 x 235 = 2585 frames.
 name: phenomena
 description: line2d 0.5 m/s over gravel, clean and with each phenomenon alone, 8 s each
 defaults:
@@ -18,3 +18,7 @@ logs:
   - {name: repetitive, phenomena: [repetitive]}
   - {name: objects, phenomena: [objects]}
   - {name: flicker, phenomena: [flicker]}
+  - {name: clutter, phenomena: [clutter]}
+  - {name: person_shadow, phenomena: [person_shadow]}
+  - {name: moving_object, phenomena: [moving_object]}
+  - {name: autoexposure, phenomena: [autoexposure]}
