@@ -143,3 +143,36 @@ def test_manifest_replay_path_is_relative_to_the_manifest(tiny_suite: Path) -> N
     assert Path(spec.motion.replay) == (man / "rec.txt").resolve()
     (log,) = suites.suite_logs("rp", progress=False)
     assert (log / "meta.json").is_file()
+
+
+def _frames(spec) -> int:
+    return int((spec.motion.duration_s - 0.2) * 1e9 // int(round(1e9 / spec.camera.rate_hz))) + 1
+
+
+def test_hard_suite_covers_speeds_rates_and_every_phenomenon_on_eval_scenes() -> None:
+    from bench.synth.generate import PHENOMENA
+
+    hard = suites.suite_specs("hard")
+    assert {s.scene for s in hard} <= set(EVAL_SCENES)
+    assert {p for s in hard for p in s.phenomena} == set(PHENOMENA)
+    assert {s.motion.speed_mps for s in hard} == {1.0, 1.5}
+    assert {s.camera.rate_hz for s in hard} == {30.0, 60.0, 120.0}
+    assert "low" in {s.lighting for s in hard}
+    # The speed x rate matrix is one flight apart from speed and rate: a clean curve.
+    lab = [s for s in hard if s.name.startswith("lab_")]
+    assert {(s.motion.speed_mps, s.camera.rate_hz) for s in lab} == {
+        (v, r) for v in (1.0, 1.5) for r in (30.0, 60.0, 120.0)}
+    assert len({(s.scene, s.seed, s.phenomena, s.motion.seed) for s in lab}) == 1
+    assert 2000 <= sum(_frames(s) for s in hard) <= 3000  # about 5 min to generate
+
+
+def test_train_suite_shares_the_phenomena_and_speeds_not_the_layouts() -> None:
+    from bench.synth.generate import PHENOMENA
+
+    train, hard = suites.suite_specs("train"), suites.suite_specs("hard")
+    assert {p for s in train for p in s.phenomena} == set(PHENOMENA)
+    assert max(s.motion.speed_mps for s in train) == 1.5
+    assert "aggressive" in {s.motion.kind for s in train}
+    assert not {s.motion.seed for s in train} & {s.motion.seed for s in hard}
+    assert not {s.seed for s in train} & {s.seed for s in hard}
+    assert 3300 <= sum(_frames(s) for s in train) <= 4100  # about the old 3690 frames
