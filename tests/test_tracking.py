@@ -197,3 +197,23 @@ def test_threshold_tuning_reports_whether_tau_moves(tmp_path: Path) -> None:
     assert len(res["grid"]) == 2 and res["best"] in res["grid"]
     for r in res["grid"]:
         assert 0.0 <= r["tau_at_bound_frac"] <= 1.0 and r["kept_mean"] > 0
+
+
+def test_rate_figure_and_rate_table_from_logs_at_two_rates(tmp_path: Path) -> None:
+    from bench.report.data import load_run
+    from bench.report.figures_summary import fig_rate
+    from bench.report.tables_extra import condition_tables
+
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    for hz in (30.0, 60.0):
+        make_tiny_log(suite, name=f"r{int(hz)}", n_frames=6, rate_hz=hz)
+    run = tmp_path / "run"
+    assert main(["run", "--methods", "orb_lk", "--suite", str(suite), "--out", str(run),
+                 "--no-progress", "--warmup", "0", "--no-report"]) == 0
+    data = load_run(run)
+    assert sorted(data.df["camera_hz"]) == [30.0, 60.0]
+    paths = fig_rate(data, tmp_path / "fig")
+    assert any(p.suffix == ".png" and p.stat().st_size > 1000 for p in paths)
+    (table,) = [t for t in condition_tables(data) if t.name == "by_camera_hz"]
+    assert table.header == ["Method", "30.0 Hz", "60.0 Hz"] and len(table.rows) == 1

@@ -225,6 +225,7 @@ def all_figures(run: RunData, out_dir: str | Path) -> tuple[list[Path], list[str
                   lambda t=traj, lg=log: ff.fig_threshold(run, t, lg, out_dir))]
     jobs += [("fig 22 lighting", lambda: fs.fig_lighting(run, out_dir)),
              ("fig 23 speed", lambda: fs.fig_speed(run, out_dir)),
+             ("rate", lambda: fs.fig_rate(run, out_dir)),
              ("fig 28 timing", lambda: fs.fig_timing(run, out_dir)),
              ("pareto", lambda: fs.fig_pareto(run, out_dir))]
     paths: list[Path] = []

@@ -20,7 +20,9 @@ def per_log(run: RunData, cols: list[str]) -> pd.DataFrame:
     cols = [c for c in cols if c in d]
     if d.empty or not cols:
         raise FigureSkipped("no successful results with the needed metrics")
-    tags = d.groupby(["log", "method"])[["trajectory", "speed_mps", "lighting"]].first()
+    tag_cols = [c for c in ("trajectory", "speed_mps", "lighting", "camera_hz", "phenomena")
+                if c in d]
+    tags = d.groupby(["log", "method"])[tag_cols].first()
     vals = d.groupby(["log", "method"])[cols].mean()
     return tags.join(vals).reset_index()
 
@@ -92,6 +94,39 @@ def fig_speed(run: RunData, out_dir: Path) -> list[Path]:
         fig.suptitle(f"RMSE vs commanded speed (mean over {trajs}; bars = std across logs)"
                      + not_shown(run, None, methods))
         return save(fig, out_dir, "speed")
+
+
+def fig_rate(run: RunData, out_dir: Path) -> list[Path]:
+    """Velocity RMSE vs camera rate per method, one line per commanded speed: where each
+    method breaks as the per-frame motion grows (the hard suite's rate axis)."""
+    vel = _metric_cols(run)[1]
+    d = per_log(run, [vel[0]])
+    if "camera_hz" not in d or d["camera_hz"].dropna().nunique() < 2:
+        raise FigureSkipped("the run has one camera rate only")
+    d = d[d["camera_hz"].notna()]
+    rates = sorted(d["camera_hz"].unique())
+    speeds = sorted(d["speed_mps"].dropna().unique()) or [np.nan]
+    methods = run.methods(d)
+    with new_figure(figsize=(4.2 * len(speeds) + 1, 3.8)) as fig:
+        axs = fig.subplots(1, len(speeds), squeeze=False, sharey=True)[0]
+        for ax, sp in zip(axs, speeds, strict=True):
+            ds = d if not np.isfinite(sp) else d[d["speed_mps"] == sp]
+            for m in methods:
+                g = ds[ds["method"] == m].groupby("camera_hz")[vel[0]]
+                mean, std = g.mean(), g.std()
+                if mean.empty:
+                    continue
+                ax.errorbar(mean.index, mean.values, yerr=std.values, marker="o", capsize=3,
+                            color=color(m, methods), label=method_label(m))
+            ax.set_xscale("log")
+            ax.set_xticks(rates, [f"{r:g}" for r in rates])
+            ax.set_xlabel("camera rate (Hz)")
+            ax.set_title(f"{sp:g} m/s" if np.isfinite(sp) else "all speeds")
+        axs[0].set_ylabel(vel[1])
+        axs[0].legend(fontsize=7)
+        fig.suptitle("Velocity RMSE vs camera rate (mean over logs; bars = std across logs)"
+                     + not_shown(run, None, methods))
+        return save(fig, out_dir, "rate")
 
 
 def fig_timing(run: RunData, out_dir: Path) -> list[Path]:
