@@ -27,7 +27,13 @@ from methods.ours.model import (
     save_weights,
 )
 from methods.ours.patches import extract_patches
-from methods.ours.scoring import PatchScorer, probe_patches
+from methods.ours.scoring import (
+    ALIASES,
+    PatchScorer,
+    kept_set_agreement,
+    probe_batches,
+    probe_patches,
+)
 from methods.ours.threshold import AdaptiveThreshold, update_threshold
 from methods.ours.train import main as train_main
 from methods.ours.train import roc_auc
@@ -117,22 +123,93 @@ def test_threshold_update_is_algorithm_1():
 
 
 # ----------------------------------------------------------------------------- scoring
-@pytest.mark.parametrize("backend", ["channels_last", "onnx"])
+def _skip_unavailable(backend: str) -> None:
+    from bench.inference import unavailable_reason
+
+    why = unavailable_reason(ALIASES[backend])
+    if why:
+        pytest.skip(f"{backend}: {why}")
+
+
+@pytest.mark.parametrize("backend", ["channels_last", "onnx", "openvino"])
 def test_backends_agree_with_eager(backend: str):
+    _skip_unavailable(backend)
     net = FeatureScoreNet().eval()
     x = probe_patches(300, seed=5)
     ref = PatchScorer(net, backend="eager").score(x)
-    got = PatchScorer(net, backend=backend).score(x)
+    scorer = PatchScorer(net, backend=backend)
+    got = scorer.score(x)
     assert got.shape == (300,) and got.dtype == np.float32
     np.testing.assert_allclose(got, ref, atol=1e-5, rtol=0)
-    assert PatchScorer(net, backend=backend).score(x[:0]).shape == (0,)
+    assert scorer.score(x[:0]).shape == (0,)
+    # the scores are the caller's: the next call must not overwrite them
+    again = got.copy()
+    scorer.score(x[::-1].copy())
+    np.testing.assert_array_equal(got, again)
+    assert scorer.backend == backend and scorer.precision == "f32"
 
 
-def test_auto_backend_and_bad_name():
+def test_auto_backend_records_its_choice_and_bad_name():
+    from bench.machine import run_threads
+
     scorer = PatchScorer(FeatureScoreNet(), backend="auto")
-    assert scorer.backend in ("onnx", "channels_last") and scorer.max_abs_diff <= 1e-5
+    assert scorer.backend in ALIASES and scorer.max_abs_diff <= 1e-2
+    rep = scorer.report
+    assert rep["backend"] == scorer.backend and rep["threads"] == run_threads()
+    chosen = rep["backend_candidates"][ALIASES[scorer.backend]]
+    assert chosen["ok"] and chosen["kept_agreement"] >= 0.99 and chosen["ms"] > 0
+    # every reduced-precision candidate is either unavailable (with why) or checked
+    for name in ("openvino_bf16", "torch_bf16"):
+        c = rep["backend_candidates"][name]
+        assert ("why" in c) if not c["available"] else ("kept_agreement" in c)
     with pytest.raises(ParameterError, match="backend"):
         PatchScorer(FeatureScoreNet(), backend="tpu")
+
+
+def test_threads_zero_means_the_runs_pinned_count(monkeypatch):
+    import bench.machine
+
+    monkeypatch.setattr(bench.machine, "_PINNED", 1)
+    assert PatchScorer(FeatureScoreNet(), backend="onnx", threads=0).threads == 1
+    monkeypatch.setattr(bench.machine, "_PINNED", 2)
+    assert PatchScorer(FeatureScoreNet(), backend="onnx", threads=0).threads == 2
+    assert PatchScorer(FeatureScoreNet(), backend="onnx", threads=1).threads == 1
+
+
+def test_cpu_without_bf16_falls_back_cleanly(monkeypatch):
+    import bench.inference
+
+    monkeypatch.setattr(bench.inference, "cpu_has_bf16", lambda: False)
+    with pytest.raises(ModelError, match="bf16"):
+        PatchScorer(FeatureScoreNet(), backend="torch_bf16")
+    scorer = PatchScorer(FeatureScoreNet(), backend="auto")
+    assert scorer.precision == "f32"
+    assert "bf16" in scorer.report["backend_candidates"]["torch_bf16"]["why"]
+
+
+def test_kept_set_agreement_counts_flips_at_every_threshold():
+    ref = [(np.linspace(0.0, 1.0, 1000, dtype=np.float32),)]
+    same = kept_set_agreement(ref, [(ref[0][0] + 1e-7,)])
+    assert same["ok"] and same["kept_agreement"] == 1.0
+    # push 2 % of the candidates just across tau = 0.7: kept sets differ on 2 %
+    bad = ref[0][0].copy()
+    idx = np.flatnonzero(bad <= 0.7)[-20:]
+    bad[idx] = 0.705
+    out = kept_set_agreement(ref, [(bad,)])
+    assert not out["ok"] and out["kept_agreement"] == pytest.approx(0.98, abs=1e-3)
+    assert out["max_score_diff"] == pytest.approx(float(np.max(0.705 - ref[0][0][idx])))
+
+
+def test_probe_batches_are_photograph_patches():
+    batches = probe_batches()
+    assert len(batches) >= 5
+    for b in batches:
+        assert b.dtype == np.float32 and b.shape[1:] == (32, 32)
+        np.testing.assert_allclose(b.mean(axis=(1, 2)), 0.0, atol=1e-4)
+    # real image structure: neighbouring pixels correlate (white noise would give ~0)
+    x = np.concatenate(batches)
+    corr = np.mean(x[:, :, 1:] * x[:, :, :-1])
+    assert corr > 0.3
 
 
 # ------------------------------------------------------------------------------ labels
@@ -250,7 +327,8 @@ def test_shipped_estimator_prunes_and_tracks(tmp_path: Path):
         if m.valid:  # constant-velocity flight: every tracked feature moves alike
             np.testing.assert_allclose(m.flow_px.mean(axis=0), m.disp_px)
             assert np.all(m.scores > m.diagnostics["tau"])
-    assert est.identity()["backend"] in ("onnx", "channels_last")
+    ident = est.identity()
+    assert ident["backend"] in ALIASES and ident["threads"] >= 1 and ident["precision"]
     with pytest.raises(ParameterError):
         CnnPrunedOrbEstimator({"backend": 3})
 

@@ -76,16 +76,16 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
         self._shape: tuple[int, int] | None = None
 
     def _load_scorer(self) -> None:
-        # torch / onnxruntime are imported here, not at module import (bench list stays fast).
+        # torch / the runtimes are imported here, not at module import (bench list stays fast).
         from methods.ours.model import file_sha256, load_weights
         from methods.ours.scoring import PatchScorer
 
         path = Path(self.conf["weights"]) if self.conf["weights"] else SHIPPED_WEIGHTS
         model, self._weights_meta = load_weights(path)
-        onnx_path = path.with_suffix(".onnx")
+        # threads 0 = the run's pinned count; the .onnx beside is used only if it matches
         self._scorer = PatchScorer(model, backend=self.conf["backend"],
                                    threads=self.conf["threads"],
-                                   onnx_path=onnx_path if onnx_path.is_file() else None)
+                                   onnx_path=path.with_suffix(".onnx"))
         self._weights_path = path
         self._weights_sha = file_sha256(path)
 
@@ -133,4 +133,5 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
         return {"n_params": N_PARAMS, "flops_per_inference": self._flops_per_patch,
                 "flops_per_frame": self._flops_per_patch * self.conf["n_features"],
                 "weights": self._weights_path.name, "weights_sha256": self._weights_sha,
-                "backend": self._scorer.backend}
+                # backend, precision, threads used, agreement figures, choice reason
+                **self._scorer.report, "backend": self._scorer.backend}

@@ -1,0 +1,434 @@
+"""One inference layer for every network of the suite: a PyTorch module behind
+interchangeable CPU runtimes, an agreement check against the f32 reference, thread
+pinning, ONNX export, and the choice of the fastest runtime that passes.
+
+Backends (:data:`BACKENDS`), each computing the same function as the eager f32 module:
+
+=================  =========  ====================================================
+name               precision  runtime
+=================  =========  ====================================================
+``torch``          f32        eager PyTorch (the reference)
+``torch_cl``       f32        PyTorch, channels-last memory format
+``torch_bf16``     bf16       PyTorch ``autocast("cpu", bfloat16)`` (oneDNN / AMX)
+``onnx``           f32        ONNX Runtime, CPU execution provider
+``openvino``       f32        OpenVINO CPU plugin (``pip install ofbench[openvino]``)
+``openvino_bf16``  bf16       OpenVINO with ``INFERENCE_PRECISION_HINT=bf16``
+=================  =========  ====================================================
+
+A bf16 backend is offered only on a CPU that has bf16 instructions (``avx512_bf16`` or
+``amx_bf16``; OpenVINO: its ``OPTIMIZATION_CAPABILITIES`` lists ``BF16``); elsewhere it
+is reported unavailable and skipped, never silently run in f32 under a bf16 name. A
+missing optional runtime (openvino) is skipped the same way. int8 needs a calibrated,
+quantised model (NNCF), which the suite does not ship: not offered.
+
+The agreement check is the caller's (:class:`Agreement`): the patch CNN compares kept
+sets at its operating thresholds, SuperPoint its top-k keypoints. Reduced precision is
+accepted only when it passes. :func:`choose_backend` times the candidates interleaved,
+round by round, on the caller's input and keeps the fastest that passes; its report
+(backend, precision, threads, agreement figures, every candidate's time, the reason)
+goes into the estimator's ``identity()`` and so into every result.
+
+Outputs are float32 arrays; those of ``onnx`` / ``openvino`` are the runtime's own
+buffers (no copy), valid until the next call of the same backend.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import logging
+import os
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.errors import BenchError
+from bench.machine import resolve_threads
+
+log = logging.getLogger(__name__)
+
+BACKENDS = ("torch", "torch_cl", "torch_bf16", "onnx", "openvino", "openvino_bf16")
+PRECISION = {"torch": "f32", "torch_cl": "f32", "torch_bf16": "bf16", "onnx": "f32",
+             "openvino": "f32", "openvino_bf16": "bf16"}
+#: ONNX files exported here when the one beside the weights is missing or stale.
+CACHE_DIR = Path(os.environ.get("OFBENCH_CACHE", Path.home() / ".cache" / "ofbench")) / "onnx"
+_META_KEY = "ofbench_state_sha256"
+
+
+class InferenceError(BenchError):
+    """A backend is unavailable, or disagrees with the f32 reference."""
+
+
+@dataclass(frozen=True)
+class NetSpec:
+    """A network and how to export it.
+
+    Attributes:
+        name: short name (cache file names, messages).
+        module: the PyTorch module (eval mode; its ``forward`` is the function served).
+        example: an example input (export only; its values do not matter).
+        input_name: the ONNX input name.
+        output_names: the ONNX output names, in ``forward``'s order.
+        dynamic_axes: ONNX dynamic axes per input/output name.
+        static_shape: input shape to compile OpenVINO for (None: dynamic).
+    """
+
+    name: str
+    module: Any
+    example: Any
+    input_name: str
+    output_names: tuple[str, ...]
+    dynamic_axes: dict[str, dict[int, str]] = field(default_factory=dict)
+    static_shape: tuple[int, ...] | None = None
+
+
+# --------------------------------------------------------------------------- export
+def state_sha256(module: Any) -> str:
+    """Hex SHA-256 of a module's state dict (names, shapes, values): the ONNX cache key."""
+    h = hashlib.sha256()
+    for k, v in module.state_dict().items():
+        h.update(k.encode())
+        t = v.detach().cpu().contiguous()
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+def export_onnx(spec: NetSpec, path: str | Path | io.BytesIO | None = None) -> bytes:
+    """ONNX (opset 17, TorchScript exporter) of ``spec.module``, tagged with its state hash.
+
+    Written to ``path`` too when given. Returns the model bytes.
+    """
+    import onnx
+    import torch
+
+    buf = io.BytesIO()
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter is deprecated, still exact
+        torch.onnx.export(spec.module.eval(), (spec.example,), buf,
+                          input_names=[spec.input_name], output_names=list(spec.output_names),
+                          opset_version=17, dynamic_axes=spec.dynamic_axes or None,
+                          dynamo=False)
+    model = onnx.load_from_string(buf.getvalue())
+    entry = model.metadata_props.add()
+    entry.key, entry.value = _META_KEY, state_sha256(spec.module)
+    data = model.SerializeToString()
+    if isinstance(path, io.BytesIO):
+        path.write(data)
+    elif path is not None:
+        _atomic_write(Path(path), data)
+    return data
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _onnx_state_hash(path: Path) -> str | None:
+    try:
+        import onnx
+
+        model = onnx.load(str(path), load_external_data=False)
+    except Exception:  # unreadable file: treated as stale
+        return None
+    return next((p.value for p in model.metadata_props if p.key == _META_KEY), None)
+
+
+def onnx_model(spec: NetSpec, beside: str | Path | None = None) -> tuple[Path | None, bytes]:
+    """The ONNX model of ``spec``: ``(file or None, bytes)``, exported once.
+
+    Uses ``beside`` (the ``.onnx`` next to the weights) only if it carries the module's
+    state hash; else the per-user cache ``CACHE_DIR/<name>-<hash>.onnx``, written on first
+    use (in memory only if the cache is not writable). So a retrained ``.pt`` never runs
+    with a stale ``.onnx``.
+    """
+    sha = state_sha256(spec.module)
+    if beside is not None and Path(beside).is_file() and _onnx_state_hash(Path(beside)) == sha:
+        return Path(beside), Path(beside).read_bytes()
+    cached = CACHE_DIR / f"{spec.name}-{sha[:16]}.onnx"
+    if cached.is_file() and _onnx_state_hash(cached) == sha:
+        return cached, cached.read_bytes()
+    data = export_onnx(spec)
+    try:
+        _atomic_write(cached, data)
+        return cached, data
+    except OSError:
+        return None, data
+
+
+# --------------------------------------------------------------------------- capabilities
+@lru_cache(maxsize=1)
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags (``/proc/cpuinfo``; empty where unreadable)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return frozenset(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return frozenset()
+
+
+def cpu_has_bf16() -> bool:
+    """bf16 arithmetic in hardware (AVX-512 BF16 or AMX-BF16)."""
+    return bool({"avx512_bf16", "amx_bf16"} & cpu_flags())
+
+
+@lru_cache(maxsize=1)
+def _ov_core() -> Any:
+    import openvino as ov
+
+    return ov.Core()
+
+
+def openvino_available() -> bool:
+    try:
+        _ov_core()
+    except Exception:
+        return False
+    return True
+
+
+def unavailable_reason(name: str) -> str | None:
+    """Why backend ``name`` cannot run here, or None."""
+    if name not in BACKENDS:
+        return f"unknown backend {name!r} (one of {', '.join(BACKENDS)})"
+    if name == "torch_bf16" and not cpu_has_bf16():
+        return "CPU has no bf16 instructions"
+    if name.startswith("openvino"):
+        if not openvino_available():
+            return "openvino not installed (pip install ofbench[openvino])"
+        caps = _ov_core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+        if name == "openvino_bf16" and "BF16" not in caps:
+            return "CPU has no bf16 instructions (OpenVINO capabilities: " + ",".join(caps) + ")"
+    if name == "onnx":
+        try:
+            import onnxruntime  # noqa: F401
+        except ImportError:
+            return "onnxruntime not installed"
+    return None
+
+
+# --------------------------------------------------------------------------- backends
+class Backend:
+    """``__call__(x (float32 array)) -> tuple of float32 arrays`` (the module's outputs)."""
+
+    name: str
+    precision: str
+    threads: int
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, ...]:  # pragma: no cover
+        raise NotImplementedError
+
+
+class TorchBackend(Backend):
+    """PyTorch on the CPU: eager f32, channels-last f32 or bf16 autocast."""
+
+    def __init__(self, spec: NetSpec, *, threads: int, variant: str = "torch") -> None:
+        import torch
+
+        self.name, self.precision, self.threads = variant, PRECISION[variant], threads
+        self._torch = torch
+        module = spec.module.eval()
+        if variant == "torch_cl":
+            import copy
+
+            module = copy.deepcopy(module).to(memory_format=torch.channels_last)
+        self._module = module
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        torch = self._torch
+        if torch.get_num_threads() != self.threads:  # torch's count is process-wide
+            torch.set_num_threads(self.threads)
+        t = torch.from_numpy(x)
+        if self.name == "torch_cl" and t.ndim == 4:
+            t = t.contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            if self.name == "torch_bf16":
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    out = self._module(t)
+            else:
+                out = self._module(t)
+        outs = out if isinstance(out, tuple) else (out,)
+        return tuple(o.float().numpy() for o in outs)
+
+
+class OnnxRuntimeBackend(Backend):
+    """ONNX Runtime CPU session: ``threads`` intra-op, sequential, no spinning."""
+
+    def __init__(self, spec: NetSpec, *, threads: int, onnx_beside: str | Path | None = None
+                 ) -> None:
+        import onnxruntime as ort
+
+        self.name, self.precision, self.threads = "onnx", "f32", threads
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # no busy-waiting between calls: the other stages of a frame need the cores
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        _, data = onnx_model(spec, onnx_beside)
+        self._sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+        self._input = spec.input_name
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        return tuple(self._sess.run(None, {self._input: x}))
+
+
+class OpenVinoBackend(Backend):
+    """OpenVINO CPU plugin, latency hint, one stream, ``threads`` inference threads."""
+
+    def __init__(self, spec: NetSpec, *, threads: int, precision: str = "f32",
+                 onnx_beside: str | Path | None = None) -> None:
+        self.name = "openvino" if precision == "f32" else f"openvino_{precision}"
+        self.precision, self.threads = precision, threads
+        core = _ov_core()
+        path, data = onnx_model(spec, onnx_beside)
+        if path is not None:
+            model = core.read_model(str(path))
+        else:  # in-memory ONNX (cache not writable)
+            model = core.read_model(io.BytesIO(data))
+        if spec.static_shape is not None:
+            model.reshape({spec.input_name: list(spec.static_shape)})
+        config = {"PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": "1",
+                  "INFERENCE_NUM_THREADS": str(threads), "INFERENCE_PRECISION_HINT": precision,
+                  "ENABLE_CPU_PINNING": "NO"}  # the cores are shared with the other stages
+        self._compiled = core.compile_model(model, "CPU", config)
+        self._req = self._compiled.create_infer_request()
+        self._n_out = len(self._compiled.outputs)
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        self._req.infer({0: x}, share_inputs=True)
+        return tuple(self._req.get_output_tensor(i).data for i in range(self._n_out))
+
+
+def make_backend(spec: NetSpec, name: str, *, threads: int = 0,
+                 onnx_beside: str | Path | None = None) -> Backend:
+    """Backend ``name`` for ``spec`` with ``threads`` (0: the run's pinned count).
+
+    Raises:
+        InferenceError: unknown name, or the backend cannot run on this machine.
+    """
+    why = unavailable_reason(name)
+    if why is not None:
+        raise InferenceError(f"{spec.name}: backend {name} unavailable: {why}")
+    n = resolve_threads(threads)
+    try:
+        if name.startswith("torch"):
+            return TorchBackend(spec, threads=n, variant=name)
+        if name == "onnx":
+            return OnnxRuntimeBackend(spec, threads=n, onnx_beside=onnx_beside)
+        return OpenVinoBackend(spec, threads=n, precision=PRECISION[name],
+                               onnx_beside=onnx_beside)
+    except InferenceError:
+        raise
+    except Exception as exc:  # a broken optional runtime: reported, not a crash
+        raise InferenceError(f"{spec.name}: backend {name} failed to build: "
+                             f"{type(exc).__name__}: {exc}") from exc
+
+
+# --------------------------------------------------------------------------- choice
+#: ``(reference outputs, candidate outputs) -> {"ok": bool, <figures>...}``, per probe.
+Agreement = Callable[[Sequence[tuple[np.ndarray, ...]], Sequence[tuple[np.ndarray, ...]]],
+                     dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The chosen backend and the report that goes into ``identity()``."""
+
+    backend: Backend
+    report: dict[str, Any]
+
+
+def _copy(outs: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    return tuple(np.array(o, np.float32, copy=True) for o in outs)
+
+
+def time_backends(backends: Sequence[Backend], x: np.ndarray, *, repeats: int = 5
+                  ) -> list[float]:
+    """Median ms of one call of each backend on ``x``, timed round-robin (one warm-up)."""
+    for b in backends:
+        b(x)
+    times: list[list[float]] = [[] for _ in backends]
+    for _ in range(repeats):
+        for i, b in enumerate(backends):
+            t0 = time.perf_counter()
+            b(x)
+            times[i].append((time.perf_counter() - t0) * 1e3)
+    return [float(np.median(t)) for t in times]
+
+
+def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
+                   probes: Sequence[np.ndarray], agreement: Agreement, timing_input: np.ndarray,
+                   threads: int = 0, repeats: int = 5, onnx_beside: str | Path | None = None,
+                   fallback: str = "torch",
+                   reference: Sequence[tuple[np.ndarray, ...]] | None = None) -> Choice:
+    """The backend to run ``spec`` with, and why.
+
+    Args:
+        prefer: ``"auto"`` (the fastest of ``candidates`` that is available and agrees
+            with the eager f32 reference on ``probes``; ``fallback`` if none does) or one
+            backend name (forced: still checked, refused if it disagrees).
+        candidates: backends ``auto`` considers, e.g. :data:`BACKENDS` minus ``torch``.
+        probes: inputs of the agreement check (real-looking data, not noise).
+        agreement: the caller's test of reference vs. candidate outputs on ``probes``.
+        timing_input: the input the candidates are timed on (the run's size).
+        threads: 0 = the run's pinned count (:func:`bench.machine.run_threads`).
+        reference: eager f32 outputs on ``probes`` if the caller has them (cached).
+
+    Raises:
+        InferenceError: a forced backend is unavailable or disagrees.
+    """
+    n = resolve_threads(threads)
+    ref = make_backend(spec, "torch", threads=n)
+    ref_out = list(reference) if reference is not None else [_copy(ref(p)) for p in probes]
+    names = list(candidates) if prefer == "auto" else [prefer]
+    built: list[Backend] = []
+    report: dict[str, dict[str, Any]] = {}
+    for name in names:
+        try:
+            b = ref if name == "torch" else make_backend(spec, name, threads=n,
+                                                           onnx_beside=onnx_beside)
+            got = [_copy(b(p)) for p in probes]
+        except InferenceError as exc:
+            if prefer != "auto":
+                raise
+            report[name] = {"available": False, "why": str(exc).split(": ", 2)[-1]}
+            continue
+        agree = agreement(ref_out, got)
+        report[name] = {"available": True, "precision": b.precision, **agree}
+        if agree["ok"]:
+            built.append(b)
+        elif prefer != "auto":
+            raise InferenceError(f"{spec.name}: backend {name} disagrees with f32 torch: "
+                                 f"{ {k: v for k, v in agree.items() if k != 'ok'} }")
+        else:
+            log.warning("%s: backend %s disagrees with f32 torch (%s); skipped",
+                        spec.name, name, agree)
+    if not built:
+        built = [ref if fallback == "torch" else make_backend(spec, fallback, threads=n)]
+        reason = "fallback: no candidate available and agreeing"
+    ms = time_backends(built, timing_input, repeats=repeats)
+    for b, t in zip(built, ms, strict=True):
+        report.setdefault(b.name, {"available": True, "precision": b.precision})["ms"] = \
+            round(t, 3)
+    best = int(np.argmin(ms))
+    chosen = built[best]
+    if prefer != "auto":
+        reason = "forced, agrees with f32"
+    elif len(built) > 1 or report.get(chosen.name, {}).get("ok"):
+        reason = "fastest agreeing" + ("" if len(built) > 1 else " (only one)")
+    return Choice(chosen, {"backend": chosen.name, "precision": chosen.precision,
+                           "threads": chosen.threads, "backend_reason": reason,
+                           "backend_candidates": report})
