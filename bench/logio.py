@@ -54,6 +54,10 @@ FRAME_COLUMNS = ("t_ns", "file")
 TRUTH_FILE = "truth.npz"
 
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: PNG colour types (IHDR byte 25), for messages that say what a frame is.
+_PNG_COLOUR = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
+#: A velocity needs a pair of frames.
+MIN_FRAMES = 2
 
 
 # --------------------------------------------------------------------------- writing
@@ -270,6 +274,8 @@ class FlightLog:
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
+        if self.path.is_file():
+            raise LogError(f"{self.path}: is a file, not a log folder")
         if not self.path.is_dir():
             raise LogError(f"{self.path}: no such log folder")
         self.meta = self._read_json("meta.json")
@@ -283,6 +289,12 @@ class FlightLog:
         t, v, _ = _read_numeric(self.path / "imu.csv", IMU_COLUMNS)
         self.imu = SensorSeries(t, v)
         t, v, _ = _read_numeric(self.path / "range.csv", RANGE_COLUMNS, allow_empty=True)
+        if len(t) == 0 and self.calib.range.model != "none":
+            # Without readings every camera update is dropped (no scale): IMU-only dead
+            # reckoning that would look like a result.
+            raise LogError(f"{self.path / 'range.csv'}: no range readings, but calib.json "
+                           f"declares a range sensor ({self.calib.range.model}); a log "
+                           "without one sets range.model to \"none\"")
         self.range = SensorSeries(t, v)
         self.groundtruth = self._read_groundtruth()
 
@@ -316,8 +328,9 @@ class FlightLog:
                 raise LogError(f"{p}: malformed line {i}: {line!r}")
             t.append(int(parts[0]))
             files.append(parts[1])
-        if not t:
-            raise LogError(f"{p}: the log has no frames")
+        if len(t) < MIN_FRAMES:
+            raise LogError(f"{p}: the log has {len(t)} frame(s); a velocity needs at least "
+                           f"{MIN_FRAMES}")
         self.frame_t_ns = np.asarray(t, dtype=np.int64)
         _check_monotonic(p, self.frame_t_ns)
         cam = self.calib.camera
@@ -330,8 +343,9 @@ class FlightLog:
                 raise LogError(f"{f}: frame is {w}x{h}, calib.json says "
                                f"{cam.width}x{cam.height}")
             if depth != 8 or colour != 0:
-                raise LogError(f"{f}: frame must be 8-bit grayscale PNG "
-                               f"(bit depth {depth}, colour type {colour})")
+                found = _PNG_COLOUR.get(colour, f"colour type {colour}")
+                raise LogError(f"{f}: frame is a {depth}-bit {found} PNG; the log format "
+                               "needs 8-bit grayscale (convert it, e.g. cv2.cvtColor to gray)")
 
     def _read_groundtruth(self) -> Trajectory:
         p = self.path / "groundtruth.csv"
@@ -362,7 +376,7 @@ class FlightLog:
         img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
         cam = self.calib.camera
         if img is None:
-            raise LogError(f"{f}: corrupt or unreadable frame")
+            raise LogError(f"{f}: frame {index} is corrupt or unreadable (truncated PNG?)")
         if img.dtype != np.uint8 or img.shape != (cam.height, cam.width):
             raise LogError(f"{f}: decoded as {img.dtype} {img.shape}, expected uint8 "
                            f"{(cam.height, cam.width)}")

@@ -18,7 +18,8 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -67,10 +68,20 @@ def log_fingerprint(log_path: Path) -> str:
     return stable_hash([files_hash([p for p in base if p.exists()]), sizes])
 
 
+def _file_mode() -> int:
+    """``0o666`` less the process umask: what ``open()`` would give a new file."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``path`` via a temporary file and a rename, with the user's umask applied
+    (``mkstemp`` alone creates files mode 0600)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
     try:
+        os.fchmod(fd, _file_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -100,6 +111,41 @@ class ResultStore:
 
     def __init__(self, run_dir: str | os.PathLike) -> None:
         self.run_dir = Path(run_dir)
+
+    @contextmanager
+    def lock(self, *, on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
+        """Exclusive lock of the run directory for one writing run.
+
+        A second ``bench run`` into the same directory waits here (``on_wait`` is told
+        once why); it then reuses every result the first one stored instead of computing
+        it again. The lock is an ``flock``: the kernel releases it when a process dies.
+        """
+        import fcntl
+
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BenchError(f"{self.run_dir}: cannot create the run directory "
+                             f"({exc.strerror})") from exc
+        path = self.run_dir / ".lock"
+        with open(path, "a+") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                f.seek(0)
+                holder = f.read().strip() or "?"
+                if on_wait is not None:
+                    on_wait(f"waiting for another run writing to {self.run_dir} (pid {holder}); "
+                            "its results will be reused")
+                fcntl.flock(f, fcntl.LOCK_EX)
+            f.seek(0)
+            f.truncate()
+            f.write(f"{os.getpid()}\n")
+            f.flush()
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
 
     def result_path(self, key: str) -> Path:
         return self.run_dir / "results" / f"{key}.json"

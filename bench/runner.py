@@ -102,10 +102,40 @@ def method_conf(info: MethodInfo, overrides: Overrides) -> dict[str, Any]:
 
 
 def fusion_conf(overrides: Overrides) -> dict[str, Any]:
-    from bench.backend import DEFAULT_BACKEND_CONF
+    """Effective back-end parameters, type-checked and with their choices checked."""
+    from bench.backend import _CHOICES, DEFAULT_BACKEND_CONF
+    from bench.errors import ParameterError
     from bench.estimator import merge_conf
 
-    return dict(merge_conf(DEFAULT_BACKEND_CONF, overrides.get("fusion"), owner="fusion"))
+    conf = dict(merge_conf(DEFAULT_BACKEND_CONF, overrides.get("fusion"), owner="fusion"))
+    for key, choices in _CHOICES.items():  # a wrong choice would fail every result
+        if conf[key] not in choices:
+            raise ParameterError(f"fusion.{key} must be one of {', '.join(choices)}, "
+                                 f"got {conf[key]!r}")
+    return conf
+
+
+def check_overrides(overrides: Overrides, methods: Sequence[MethodInfo]) -> None:
+    """Refuse, before any work, overrides of an unknown section or with a bad value.
+
+    Sections are ``fusion`` and method names (registered or selected); the selected
+    methods' and the back-end's parameters are type-checked.
+
+    Raises:
+        ParameterError: with the list of known sections, or the parameter at fault.
+    """
+    from bench.errors import ParameterError
+    from bench.registry import discover
+
+    fusion_conf(overrides)
+    known = {"fusion", *discover(), *(m.name for m in methods)}
+    bad = sorted(set(overrides) - known)
+    if bad:
+        raise ParameterError(f"unknown parameter section '{bad[0]}' (known: fusion, "
+                             f"{', '.join(sorted(known - {'fusion'}))})")
+    for m in methods:
+        if m.available:
+            method_conf(m, overrides)
 
 
 @dataclass
@@ -198,7 +228,17 @@ def run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Override
         opts: RunOptions, *, on_result: Callable[[dict[str, Any]], None] | None = None,
         ) -> RunSummary:
     """Run every method on every log; see the module docstring. Never raises for a bad
-    log or a failing method: those become failed results."""
+    log, a corrupt frame or a failing method: those become failed results. ``results.csv``
+    is rebuilt at the end, even when the run is interrupted."""
+    try:
+        return _run(logs, methods, overrides, opts, on_result=on_result)
+    finally:
+        ResultStore(opts.out_dir).write_table()
+
+
+def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrides,
+         opts: RunOptions, *, on_result: Callable[[dict[str, Any]], None] | None = None,
+         ) -> RunSummary:
     store = ResultStore(opts.out_dir)
     summary = RunSummary(run_dir=opts.out_dir)
     fconf = fusion_conf(overrides)
@@ -268,7 +308,6 @@ def run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Override
             for job in jobs:
                 if job.est is not None:
                     job.est.close()
-    store.write_table()
     return summary
 
 
@@ -307,6 +346,16 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
         frames = tqdm(frames, total=n_frames, leave=False, unit="fr",
                       desc=f"{log.name} [{names}] trial {trial}")
     clock = time.perf_counter_ns
+    try:
+        _time_frames(frames, active, clock)
+    except LogError as exc:  # a frame that does not decode: every job still running fails
+        for job in active:
+            if job.error is None:
+                job.error = f"decode: {exc}"
+
+
+def _time_frames(frames: Any, active: list[_Job], clock: Callable[[], int]) -> None:
+    """Feed each frame to every active job, timing ``process`` alone."""
     for frame in frames:
         for job in active:
             if job.error is not None:

@@ -4,6 +4,10 @@ A suite is a manifest ``datasets/suites/<name>.yaml`` that expands to
 :class:`~bench.synth.generate.FlightSpec` s. Each log is cached under
 ``datasets/cache/<suite>/<log>/`` and reused only while the cache key in its
 ``meta.json`` (hash of generator version + every parameter) matches.
+
+Wherever a suite name is accepted, a path to a user's own manifest (``*.yaml``) is too;
+its logs are cached under ``<cache>/<stem>-<hash of its path>/``. The environment variable
+``OFBENCH_SUITES`` replaces the folder of named manifests.
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ import yaml
 from bench.errors import DatasetError
 
 MANIFEST_DIR = Path(__file__).resolve().parents[1] / "datasets" / "suites"
+#: Files of a log folder besides meta.json (a folder with them but no meta.json is a
+#: broken log, not an empty suite folder).
+_LOG_FILES = ("calib.json", "frames.csv", "imu.csv", "range.csv", "groundtruth.csv")
 
 
 @dataclass(frozen=True)
@@ -52,17 +59,42 @@ def _manifests() -> dict[str, Path]:
     return {p.stem: p for p in sorted(d.glob("*.yaml"))} if d.is_dir() else {}
 
 
-def _load_manifest(name: str) -> dict[str, Any]:
+def is_manifest_path(name: str) -> bool:
+    """True for a suite given as a manifest file path rather than a name."""
+    return name.endswith((".yaml", ".yml"))
+
+
+def _manifest_path(name: str) -> Path:
+    """The manifest file of a suite name or of a manifest path."""
+    if is_manifest_path(name):
+        p = Path(name).expanduser()
+        if not p.is_file():
+            raise DatasetError(f"{p}: no such suite manifest")
+        return p
     found = _manifests()
     if name not in found:
         known = ", ".join(found) or "none"
-        raise DatasetError(f"unknown suite '{name}' (known: {known}; or give a log folder)")
+        raise DatasetError(f"unknown suite '{name}' (known: {known}; or give a manifest "
+                           "path or a log folder)")
+    return found[name]
+
+
+def suite_name(name: str) -> str:
+    """The suite's name: itself, or a manifest path's stem (it seeds the logs)."""
+    return Path(name).stem if is_manifest_path(name) else name
+
+
+def _load_manifest(name: str) -> dict[str, Any]:
+    path = _manifest_path(name)
     try:
-        data = yaml.safe_load(found[name].read_text())
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{path}: unreadable manifest ({exc})") from exc
     except yaml.YAMLError as exc:
-        raise DatasetError(f"{found[name]}: invalid YAML ({exc})") from exc
+        msg = " ".join(str(exc).split())
+        raise DatasetError(f"{path}: invalid YAML ({msg})") from exc
     if not isinstance(data, dict):
-        raise DatasetError(f"{found[name]}: a suite manifest must be a mapping")
+        raise DatasetError(f"{path}: a suite manifest must be a mapping")
     return data
 
 
@@ -166,9 +198,10 @@ def flight_spec(d: dict[str, Any], *, base_dir: Path | None = None):
 
 
 def suite_specs(name: str) -> list:
-    """The flight specs of suite ``name``."""
-    return [flight_spec(d, base_dir=manifest_dir())
-            for d in expand_manifest(_load_manifest(name), name)]
+    """The flight specs of suite ``name`` (a name or a manifest path)."""
+    base = _manifest_path(name).resolve().parent
+    return [flight_spec(d, base_dir=base)
+            for d in expand_manifest(_load_manifest(name), suite_name(name))]
 
 
 def _cached_key(folder: Path) -> str | None:
@@ -198,8 +231,12 @@ def _lock(folder: Path, *, verbose: bool = True):
 
 
 def suite_folder(name: str) -> Path:
+    """Cache folder of a suite; a manifest path gets its own (two my_suite.yaml differ)."""
     from bench.synth import cache_root
 
+    if is_manifest_path(name):
+        path = str(_manifest_path(name).resolve())
+        return cache_root() / f"{suite_name(name)}-{hashlib.sha256(path.encode()).hexdigest()[:8]}"
     return cache_root() / name
 
 
@@ -237,7 +274,7 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True) -> lis
 
 
 def suite_logs(spec: str, *, generate: bool = True, progress: bool = True) -> list[Path]:
-    """Log folders of a suite name, one log folder, or a folder of log folders.
+    """Log folders of a suite name, a manifest path, one log folder, or a folder of logs.
 
     Suites are generated on first use (``generate=True``) and cached.
 
@@ -249,11 +286,20 @@ def suite_logs(spec: str, *, generate: bool = True, progress: bool = True) -> li
     if p.is_dir():
         if (p / "meta.json").is_file():
             return [p]
+        if any((p / f).exists() for f in _LOG_FILES):
+            raise DatasetError(f"{p / 'meta.json'}: missing file (the folder has other log "
+                               "files, so it looks like a log)")
         logs = sorted(c for c in p.iterdir() if (c / "meta.json").is_file())
         if not logs:
-            raise DatasetError(f"{p}: neither a log folder nor a folder of log folders")
+            broken = sorted(c.name for c in p.iterdir()
+                            if c.is_dir() and any((c / f).exists() for f in _LOG_FILES))
+            hint = (f"; {', '.join(broken[:3])} lack meta.json" if broken else "")
+            raise DatasetError(f"{p}: neither a log folder (no meta.json) nor a folder of log "
+                               f"folders{hint}")
         return logs
-    if spec not in _manifests():
+    if p.is_file() and not is_manifest_path(spec):
+        raise DatasetError(f"{p}: is a file, not a log folder (or a suite manifest .yaml)")
+    if not is_manifest_path(spec) and spec not in _manifests():
         if "/" in spec or os.sep in spec:
             raise DatasetError(f"{spec}: no such log folder")
         _load_manifest(spec)  # raises with the list of known suites

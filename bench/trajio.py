@@ -5,8 +5,10 @@
 * **EuRoC** (``.csv``): ``#timestamp [ns],p_x,p_y,p_z,q_w,q_x,q_y,q_z[,v_x,v_y,v_z,...]``,
   comma separated, timestamp in integer nanoseconds, quaternion scalar **first**; the
   columns after velocity (EuRoC's biases) are ignored.
-* An ofbench log folder (or its ``groundtruth.csv``) reads as the log's ground truth in
-  the world frame (mocap alignment applied).
+* An ofbench log folder reads as the log's ground truth, in the world frame (the
+  mocap alignment of its ``calib.json`` applied) or, with ``frame="mocap"``, as stored.
+  A file is always read as stored, wherever it lies: a log's ``groundtruth.csv`` given
+  as a file is in the mocap frame.
 
 Timestamps are parsed from their text into int64 nanoseconds without going through a
 float, so epoch times keep full resolution.
@@ -24,6 +26,7 @@ from bench.errors import BenchError
 from bench.trajectory import Trajectory
 
 FORMATS = ("auto", "tum", "euroc")
+GT_FRAMES = ("world", "mocap")
 EUROC_HEADER = ("#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],"
                 "q_RS_y [],q_RS_z []")
 EUROC_VEL_HEADER = ",v_RS_R_x [m s^-1],v_RS_R_y [m s^-1],v_RS_R_z [m s^-1]"
@@ -129,9 +132,13 @@ def _lines(path: Path) -> list[str]:
 def _ofbench_log(path: Path) -> Path | None:
     if path.is_dir() and (path / "meta.json").is_file():
         return path
-    if path.name == "groundtruth.csv" and (path.parent / "meta.json").is_file():
-        return path.parent
     return None
+
+
+def is_log_groundtruth_file(path: str | os.PathLike) -> bool:
+    """True for the ``groundtruth.csv`` of a log folder (stored in the mocap frame)."""
+    p = Path(path)
+    return p.is_file() and p.name == "groundtruth.csv" and (p.parent / "meta.json").is_file()
 
 
 def detect_format(path: str | os.PathLike) -> str:
@@ -148,17 +155,50 @@ def detect_format(path: str | os.PathLike) -> str:
     raise BenchError(f"{p}: no poses")
 
 
-def read_trajectory(path: str | os.PathLike, fmt: str = "auto") -> Trajectory:
-    """Read TUM, EuRoC or an ofbench log's ground truth (``fmt``: auto, tum, euroc)."""
+def read_trajectory(path: str | os.PathLike, fmt: str = "auto", *,
+                    frame: str = "world") -> Trajectory:
+    """Read TUM, EuRoC or an ofbench log's ground truth (``fmt``: auto, tum, euroc).
+
+    ``frame`` matters for a log folder only: ``world`` applies its mocap alignment,
+    ``mocap`` gives ``groundtruth.csv`` as stored. Files are read as stored.
+    """
     if fmt not in FORMATS:
         raise BenchError(f"unknown trajectory format {fmt!r} ({', '.join(FORMATS)})")
+    if frame not in GT_FRAMES:
+        raise BenchError(f"unknown frame {frame!r} ({', '.join(GT_FRAMES)})")
     p = Path(path)
     kind = detect_format(p) if fmt == "auto" else fmt
     if kind == "log":
         from bench.logio import open_log
 
-        return open_log(_ofbench_log(p)).groundtruth
+        log = open_log(p)
+        return log.groundtruth if frame == "world" else read_euroc(p / "groundtruth.csv")
     return read_euroc(p) if kind == "euroc" else read_tum(p)
+
+
+def describe_source(path: str | os.PathLike, frame: str) -> str:
+    """One line saying in which frame a trajectory source is taken, and how."""
+    p = Path(path)
+    if _ofbench_log(p) is not None:
+        if frame == "mocap":
+            return f"{p}: ofbench log, groundtruth.csv as stored (mocap frame)"
+        import json
+
+        try:
+            mc = json.loads((p / "calib.json").read_text()).get("mocap", {})
+        except (OSError, ValueError):
+            mc = {}
+        R = np.asarray(mc.get("R_world_mocap", np.eye(3)), float)
+        t = np.asarray(mc.get("t_world_mocap_m", np.zeros(3)), float)
+        angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+        return (f"{p}: ofbench log in the world frame (calib.json's mocap alignment applied: "
+                f"R_world_mocap rotates {angle:.1f} deg, t_world_mocap_m "
+                f"[{t[0]:.3g}, {t[1]:.3g}, {t[2]:.3g}])")
+    text = f"{p}: as stored, taken to be in the {frame} frame"
+    if is_log_groundtruth_file(p) and frame == "world":
+        text += (" (note: a log's groundtruth.csv is stored in the mocap frame; give the log "
+                 "folder to map it to world)")
+    return text
 
 
 def _ns_text(t: int) -> str:

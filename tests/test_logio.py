@@ -99,7 +99,7 @@ CASES = {
                          "000002.png: frame is 80x50"),
     "colour frame": (lambda p: cv2.imwrite(str(p / "frames" / "000002.png"),
                                            np.zeros((100, 160, 3), np.uint8)),
-                     "must be 8-bit grayscale"),
+                     "frame is a 8-bit RGB PNG; the log format needs 8-bit grayscale"),
     "not a png": (lambda p: (p / "frames" / "000001.png").write_bytes(b"garbage" * 10),
                   "000001.png: not a PNG"),
     "non-monotonic imu": (lambda p: _break(p, "imu.csv", lambda t: _swap_rows(t, 5, 6)),
@@ -113,7 +113,8 @@ CASES = {
     "gt short": (lambda p: _break(p, "groundtruth.csv",
                                   lambda t: "\n".join(t.splitlines()[:20]) + "\n"),
                  "ground truth spans"),
-    "empty log": (lambda p: (p / "frames.csv").write_text("t_ns,file\n"), "has no frames"),
+    "empty log": (lambda p: (p / "frames.csv").write_text("t_ns,file\n"),
+                  "has 0 frame(s); a velocity needs at least 2"),
     "empty imu": (lambda p: (p / "imu.csv").write_text((p / "imu.csv").read_text()
                                                        .splitlines()[0] + "\n"),
                   "imu.csv: no data rows"),
@@ -150,7 +151,7 @@ def test_corrupt_pixels_fail_on_decode(tmp_path: Path) -> None:
     data = f.read_bytes()
     f.write_bytes(data[:40])  # header intact, pixel data gone
     log = open_log(path)  # headers validate at open ...
-    with pytest.raises(LogError, match="000002.png: corrupt or unreadable frame"):
+    with pytest.raises(LogError, match="000002.png: frame 2 is corrupt or unreadable"):
         list(log.iter_frames())  # ... the pixels fail when streamed, naming the file
 
 

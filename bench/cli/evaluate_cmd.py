@@ -23,6 +23,10 @@ def add_parser(sub) -> None:
     p.add_argument("--max-gap", type=float, default=0.05, metavar="S",
                    help="drop estimate samples whose bracketing GT samples are farther "
                    "than S seconds (default 0.05)")
+    p.add_argument("--gt-frame", default="world", choices=("world", "mocap"),
+                   help="frame of the metrics for a log folder given as GT: world (default; "
+                   "calib.json's mocap alignment applied) or mocap (groundtruth.csv as "
+                   "stored). Files are always read as stored, wherever they lie")
     p.add_argument("--gt-format", default="auto", choices=("auto", "tum", "euroc"))
     p.add_argument("--est-format", default="auto", choices=("auto", "tum", "euroc"))
     p.add_argument("--derive-velocity", action="store_true",
@@ -34,21 +38,24 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from bench.errors import BenchError
     from bench.metrics import evaluate_trajectories
-    from bench.trajio import read_trajectory
+    from bench.trajio import describe_source, read_trajectory
 
     if not (args.max_gap > 0 and math.isfinite(args.max_gap)):
         raise BenchError(f"--max-gap must be a positive number of seconds, got {args.max_gap}")
-    gt = read_trajectory(args.gt, args.gt_format)
+    gt = read_trajectory(args.gt, args.gt_format, frame=args.gt_frame)
     est = read_trajectory(args.est, args.est_format)
     if args.derive_velocity:
         gt, est = _with_velocity(gt), _with_velocity(est)
     m = evaluate_trajectories(est, gt, align=args.align, max_gap_s=args.max_gap)
     m = {k: v for k, v in m.items() if not k.startswith(("nees", "meas_", "n_meas"))}
+    source = describe_source(args.gt, args.gt_frame)
     if args.json:
+        m = {**m, "gt_frame": args.gt_frame, "gt_source": source}
         print(json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v)
                           for k, v in m.items()}, indent=2))
         return 0
     print(f"estimate {args.est} vs ground truth {args.gt}  (align: {m['align']})")
+    print(f"  ground truth: {source}")
     for k, v in m.items():
         if k == "align":
             continue

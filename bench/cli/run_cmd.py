@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
@@ -47,11 +48,28 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def _check_args(args) -> None:
+    """Refuse nonsensical numbers before anything is imported or run (one line, exit 1)."""
     from bench.errors import ParameterError
 
     if args.trials < 1:
-        raise ParameterError("--trials must be >= 1")
+        raise ParameterError(f"--trials must be >= 1, got {args.trials}")
+    if args.threads is not None and args.threads < 1:
+        raise ParameterError(f"--threads must be >= 1, got {args.threads}")
+    if args.warmup < 0:
+        raise ParameterError(f"--warmup must be >= 0, got {args.warmup}")
+    if args.max_frames is not None and args.max_frames < 2:
+        raise ParameterError(f"--max-frames must be >= 2 (a velocity needs a frame pair), "
+                             f"got {args.max_frames}")
+    if args.rate is not None:
+        if not args.realtime:
+            raise ParameterError("--rate needs --realtime")
+        if not (math.isfinite(args.rate) and args.rate > 0):
+            raise ParameterError(f"--rate must be a positive number of Hz, got {args.rate:g}")
+
+
+def run(args) -> int:
+    _check_args(args)
     threads = args.threads or min(2, os.cpu_count() or 1)
     from bench.machine import machine_info, pin_threads
 
@@ -59,7 +77,8 @@ def run(args) -> int:
 
     from bench import config
     from bench.registry import resolve
-    from bench.runner import RunOptions, check_methods
+    from bench.results import ResultStore
+    from bench.runner import RunOptions, check_methods, check_overrides
     from bench.runner import run as run_suite
     from bench.suites import suite_logs
 
@@ -67,6 +86,7 @@ def run(args) -> int:
                              config.parse_set(args.set))
     methods = resolve(args.methods or ["all"])
     check_methods(methods)
+    check_overrides(overrides, methods)  # before a suite is generated or a frame is run
     suites = args.suite or ["default"]
     logs: list[Path] = []
     for spec in suites:
@@ -75,15 +95,16 @@ def run(args) -> int:
     opts = RunOptions(out_dir=out, trials=args.trials, force=args.force,
                       warmup_frames=args.warmup, max_frames=args.max_frames, align=args.align,
                       progress=not args.no_progress, machine=machine_info(pinned))
-    if args.realtime:
-        from bench.realtime import run_realtime
+    with ResultStore(out).lock(on_wait=lambda msg: print(msg, file=sys.stderr, flush=True)):
+        if args.realtime:
+            from bench.realtime import run_realtime
 
-        summary = run_realtime(logs, methods, overrides, opts, rate_hz=args.rate)
-    else:
-        summary = run_suite(logs, methods, overrides, opts)
+            summary = run_realtime(logs, methods, overrides, opts, rate_hz=args.rate)
+        else:
+            summary = run_suite(logs, methods, overrides, opts)
     print(f"{summary.computed} computed, {summary.reused} reused, {len(summary.failed)} failed "
           f"-> {out}", file=sys.stderr)
-    for line in summary.failed:
+    for line in _failure_lines(summary.failed, len(methods) * args.trials):
         print(f"  FAILED {line}", file=sys.stderr)
     if args.no_report:
         pass
@@ -98,6 +119,25 @@ def run(args) -> int:
     return EXIT_SOME_FAILED if summary.failed else 0
 
 
+def _failure_lines(failed: list[str], per_log: int) -> list[str]:
+    """One line per failure, but one per log where every (method, trial) failed alike
+    (an invalid log would otherwise print the same error once per method)."""
+    by_log: dict[str, list[tuple[str, str]]] = {}
+    for line in failed:
+        head, _, err = line.partition(": ")
+        log, _, method = head.partition(" / ")
+        by_log.setdefault(log, []).append((method, err))
+    out = []
+    for log, items in by_log.items():
+        errors = {e for _, e in items}
+        if len(items) >= per_log > 1 and len(errors) == 1:
+            out.append(f"{log} / all {len(items)} (method, trial) results: {errors.pop()}")
+        else:
+            out += [f"{log} / {m}: {e}" for m, e in items]
+    return out
+
+
 def _slug(suites: list[str]) -> str:
-    parts = [Path(s).name if os.sep in s or Path(s).exists() else s for s in suites]
+    parts = [Path(s).stem if s.endswith((".yaml", ".yml"))
+             else Path(s).name if os.sep in s or Path(s).exists() else s for s in suites]
     return "+".join(p or "run" for p in parts)
