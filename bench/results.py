@@ -222,6 +222,7 @@ def flatten_result(r: Mapping[str, Any]) -> dict[str, Any]:
         "trial": r.get("trial", 0),
         "status": r.get("status"),
         "error": r.get("error"),
+        "flags": "; ".join(r.get("flags", [])) or None,
     }
     for k, v in r.get("log", {}).get("tags", {}).items():
         row[k] = v

@@ -66,6 +66,8 @@ class RunSummary:
     reused: int = 0
     failed: list[str] = field(default_factory=list)
     run_dir: Path | None = None
+    #: ``ok`` results that carry a warning flag (e.g. IMU-only: no camera update fused).
+    flagged: list[str] = field(default_factory=list)
 
 
 def _source_hash(module_name: str) -> str:
@@ -250,6 +252,9 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
         if result["status"] != "ok":
             summary.failed.append(f"{result['log']['name']} / {result['method']['name']}: "
                                   f"{result.get('error')}")
+        for flag in result.get("flags", []):
+            summary.flagged.append(f"{result['log']['name']} / {result['method']['name']}: "
+                                   f"{flag}")
         if on_result is not None:
             on_result({**result, "key": key})
 
@@ -427,7 +432,18 @@ def _evaluate(job: _Job, log: FlightLog, fconf: Mapping[str, Any],
     result = {"metrics": {k: _num(v) for k, v in metrics.items()}, "timing": timing,
               "features": _features_summary(job.measurements), "fusion": dict(backend.conf),
               "fusion_stats": dict(backend.stats)}
+    flags = result_flags(backend.stats)
+    if flags:
+        result["flags"] = flags
     return result, _series(job, backend, log)
+
+
+def result_flags(stats: Mapping[str, Any]) -> list[str]:
+    """Warnings a result carries into the tables (it is ``ok`` but not what it seems)."""
+    if stats.get("n_cam_updates", 0) == 0:
+        why = (" (no range readings to scale the flow)" if stats.get("n_no_range", 0) else "")
+        return [f"imu_only: no camera update was fused{why}: IMU-only dead reckoning"]
+    return []
 
 
 def _num(v: Any) -> Any:

@@ -261,3 +261,18 @@ def test_user_manifest_path_is_accepted_where_a_suite_name_is(tmp_path, capsys,
     folder = suites.suite_folder(str(manifest))
     assert folder.parent == tmp_path / "cache" and folder.name.startswith("my_suite-")
     assert [s.name for s in suites.suite_specs(str(manifest))] == ["line1d"]
+
+
+def test_log_without_a_range_sensor_runs_flagged_imu_only(tmp_path, capsys) -> None:
+    import json
+
+    log = make_tiny_log(tmp_path, n_frames=6)
+    _empty_range(log)
+    calib = json.loads((log / "calib.json").read_text())
+    calib["range"]["model"] = "none"  # declared absent (as EuRoC imports are): runs, flagged
+    (log / "calib.json").write_text(json.dumps(calib))
+    code, _, err = _run(capsys, "run", "--suite", str(log), "--out", str(tmp_path / "o"), *FAST)
+    assert code == 0, err
+    assert "FLAGGED tiny / fpc: imu_only: no camera update was fused (no range readings" in err
+    table = pd.read_csv(tmp_path / "o" / "results.csv")
+    assert table["flags"][0].startswith("imu_only")

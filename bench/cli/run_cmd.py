@@ -106,6 +106,8 @@ def run(args) -> int:
           f"-> {out}", file=sys.stderr)
     for line in _failure_lines(summary.failed, len(methods) * args.trials):
         print(f"  FAILED {line}", file=sys.stderr)
+    for line in summary.flagged:
+        print(f"  FLAGGED {line}", file=sys.stderr)
     if args.no_report:
         pass
     elif args.realtime:
