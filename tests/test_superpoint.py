@@ -180,7 +180,58 @@ def test_onnx_matches_torch():
     choice = choose_backend(net, img, prefer="auto", threads=1, repeats=1,
                             keypoints_of=lambda h: model.extract_keypoints(
                                 h, nms_radius=4, border_px=4, threshold=0.0, top_k=50).points_px)
-    assert choice.report["backend"] in ("torch", "onnx") and "onnx_ms" in choice.report
+    rep = choice.report
+    assert rep["backend"] in ("torch", "onnx", "openvino", "openvino_bf16", "torch_bf16")
+    assert "onnx_ms" in rep and rep["keypoints_agree"] and rep["threads"] == 1
+    assert rep["backend_candidates"]["onnx"]["keypoint_agreement"] >= 0.95
+
+
+def test_detector_only_net_and_openvino_agree():
+    from bench.inference import unavailable_reason
+    from methods.superpoint.onnx_backend import make_dense_backend
+
+    torch.manual_seed(0)
+    net = model.SuperPointNet().eval()
+    img = np.random.default_rng(1).random((48, 64), dtype=np.float32)
+    h_ref, _ = make_dense_backend(net, "torch", height=48, width=64, threads=1)(img)
+    names = ["onnx"] + ([] if unavailable_reason("openvino") else ["openvino"])
+    for name in names:
+        heat, desc = make_dense_backend(net, name, height=48, width=64, threads=1,
+                                        descriptors=False)(img)
+        assert desc is None and heat.shape == (48, 64)
+        np.testing.assert_allclose(heat, h_ref, atol=1e-5)
+
+
+def test_forced_backend_that_disagrees_is_refused(monkeypatch):
+    from methods.superpoint import onnx_backend
+
+    torch.manual_seed(0)
+    net = model.SuperPointNet().eval()
+    img = np.random.default_rng(0).random((48, 72), dtype=np.float32)
+    calls = iter(range(1000))
+
+    def keypoints_of(h):  # the reference's points, then points that never match
+        k = next(calls)
+        return np.array([[k, k]], np.float32)
+
+    with pytest.raises(BenchError, match="disagrees"):
+        onnx_backend.choose_backend(net, img, prefer="onnx", threads=1, repeats=1,
+                                    keypoints_of=keypoints_of)
+    with pytest.raises(BenchError, match="backend"):
+        onnx_backend.choose_backend(net, img, prefer="tpu", threads=1,
+                                    keypoints_of=keypoints_of)
+
+
+def test_estimator_stage_times_and_threads(tmp_path):
+    from bench.machine import run_threads
+
+    est, ms, _ = _run({"backend": "onnx"}, tmp_path, n_frames=4)
+    for m in ms[1:]:
+        assert {"stage_network_ms", "stage_nms_ms", "stage_track_ms"} <= set(m.diagnostics)
+        assert all(v >= 0 for v in m.diagnostics.values())
+    ident = est.identity()
+    assert ident["backend"] == "onnx" and ident["threads"] == run_threads()
+    assert ident["descriptors"] is False  # LK: the detector path only
 
 
 # --------------------------------------------------------------- estimator

@@ -24,11 +24,13 @@ from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
 from bench.tracking import (
     LK_KEYS,
     TRACKER_DEFAULTS,
+    StageClock,
     check_tracker_conf,
     lk_params,
     track_lk,
     tracked_measurement,
 )
+from methods.superpoint.onnx_backend import BACKENDS as SP_BACKENDS
 
 
 class SuperPointEstimator(VelocityEstimator):
@@ -52,8 +54,10 @@ class SuperPointEstimator(VelocityEstimator):
         "threshold": 0.015,  # minimum heatmap value
         # keypoints kept per frame: the shared tracker's candidate count
         "top_k": TRACKER_DEFAULTS["n_features"],
-        "backend": "auto",  # auto | torch | onnx (auto: onnx if faster and keypoints agree)
-        "threads": 2,  # intra-op threads of either back-end
+        # auto | torch | torch_bf16 | onnx | openvino | openvino_bf16 (auto: the fastest
+        # whose top-k keypoints agree with eager f32's on >= 95 %)
+        "backend": "auto",
+        "threads": 0,  # inference threads; 0 = the run's pinned thread count
         "track": "lk",  # lk | match (descriptor mutual nearest neighbour)
         "match_max_dist": 0.9,  # match: largest descriptor distance (unit vectors, 0..2)
         "match_ratio": 0.8,  # match: best / second-best distance below this (Lowe); 1 = off
@@ -72,8 +76,8 @@ class SuperPointEstimator(VelocityEstimator):
             (c["nms_radius"] >= 0, "nms_radius must be >= 0"),
             (c["border_px"] >= 0, "border_px must be >= 0"),
             (0.0 <= c["threshold"] < 1.0, "threshold must be in [0, 1)"),
-            (c["backend"] in ("auto", "torch", "onnx"), "backend must be auto, torch or onnx"),
-            (c["threads"] >= 1, "threads must be >= 1"),
+            (c["backend"] in SP_BACKENDS, "backend must be one of " + ", ".join(SP_BACKENDS)),
+            (c["threads"] >= 0, "threads must be >= 0 (0 = the run's pinned count)"),
             (c["track"] in ("lk", "match"), "track must be lk or match"),
             (0.0 < c["match_max_dist"] <= 2.0, "match_max_dist must be in (0, 2]"),
             (0.0 < c["match_ratio"] <= 1.0, "match_ratio must be in (0, 1]"),
@@ -118,8 +122,12 @@ class SuperPointEstimator(VelocityEstimator):
         return extract_keypoints(heat, nms_radius=c["nms_radius"], border_px=c["border_px"],
                                  threshold=c["threshold"], top_k=c["top_k"])
 
-    def detect(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def detect(self, image: np.ndarray, clock: StageClock | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """SuperPoint keypoints of a ``(H, W)`` uint8 image.
+
+        ``clock`` (optional) is charged ``network`` (resize, scaling, forward pass) and
+        ``nms`` (NMS, threshold, top-k on the runtime's output buffer, descriptors).
 
         Returns:
             ``(N, 1, 2)`` float32 ``(u, v)`` in full-resolution px, ``(N,)`` scores and, with
@@ -129,11 +137,16 @@ class SuperPointEstimator(VelocityEstimator):
         w_in, h_in = self.input_size(w, h)
         small = image if (w_in, h_in) == (w, h) else cv2.resize(
             image, (w_in, h_in), interpolation=cv2.INTER_AREA)
-        x = small.astype(np.float32) * np.float32(1.0 / 255.0)
+        x = small.astype(np.float32)
+        x *= np.float32(1.0 / 255.0)  # in place: one pass, one buffer
         if self._backend is None or self._in_size != (w_in, h_in):
             self._choose_backend(x)
             self._in_size = (w_in, h_in)
+            if clock is not None:
+                clock.lap("setup")  # the one-off backend choice is not the network's cost
         heat, desc = self._backend(x)
+        if clock is not None:
+            clock.lap("network")
         kp = self._keypoints(heat)
         d = None
         if self.conf["track"] == "match":
@@ -145,14 +158,18 @@ class SuperPointEstimator(VelocityEstimator):
         # network pixel centres -> full-resolution pixel coordinates
         scale = np.array([w / w_in, h / h_in], np.float32)
         pts = (kp.points_px + 0.5) * scale - 0.5
+        if clock is not None:
+            clock.lap("nms")
         return pts.reshape(-1, 1, 2), kp.scores, d
 
     def _choose_backend(self, x: np.ndarray) -> None:
         from methods.superpoint.onnx_backend import choose_backend
 
+        # LK needs only the heatmap: the descriptor head is left out of the graph
         choice = choose_backend(self._net, x, prefer=self.conf["backend"],
                                 threads=self.conf["threads"],
-                                keypoints_of=lambda heat: self._keypoints(heat).points_px)
+                                keypoints_of=lambda heat: self._keypoints(heat).points_px,
+                                descriptors=self.conf["track"] == "match")
         self._backend, self._backend_report = choice.backend, choice.report
 
     def _match(self, d0: np.ndarray, p_cur: np.ndarray, d1: np.ndarray
@@ -181,18 +198,21 @@ class SuperPointEstimator(VelocityEstimator):
         check_image(image, None if self._prev is None else self._prev.shape, owner=self.name,
                     index=frame.index)
         prev, p0, s0, d0 = self._prev, self._prev_pts, self._prev_scores, self._prev_desc
+        clock = StageClock()
         self._prev = image
-        self._prev_pts, self._prev_scores, self._prev_desc = self.detect(image)
+        self._prev_pts, self._prev_scores, self._prev_desc = self.detect(image, clock)
         if prev is None or len(p0) == 0:
-            return Measurement.invalid(frame.t_ns)
+            return Measurement.invalid(frame.t_ns, diagnostics=clock.diagnostics())
         if self.conf["track"] == "match":
             p1, ok = self._match(d0, self._prev_pts, self._prev_desc)
         else:
             p1, ok = track_lk(prev, image, p0[:, 0], self._lk, fb_check=self.conf["fb_check"],
                               fb_max_px=self.conf["fb_max_px"])
             p1 = p1[:, None]
+        clock.lap("track")
         return tracked_measurement(frame.t_ns, p0[:, 0], p1[:, 0], ok,
-                                   min_tracked=self.conf["min_tracked"], scores=s0)
+                                   min_tracked=self.conf["min_tracked"], scores=s0,
+                                   diagnostics=clock.diagnostics())
 
     def identity(self) -> dict[str, Any]:
         """Weights (file, SHA-256, layout), dense back-end and its choice, network input size."""

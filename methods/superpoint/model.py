@@ -85,6 +85,21 @@ class SuperPointNet(nn.Module):
         return logits_to_heatmap(self.detector_logits(feat)), self.descriptors(feat)
 
 
+class HeatmapNet(nn.Module):
+    """The detector path of a :class:`SuperPointNet` only: ``(B, 1, H, W)`` -> ``(B, H, W)``.
+
+    For LK tracking the descriptors are never used; leaving their head out of the graph
+    saves its 3x3 256-channel convolution (about 7 % of the FLOPs at 640x400).
+    """
+
+    def __init__(self, net: SuperPointNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return logits_to_heatmap(self.net.detector_logits(self.net.encode(image)))
+
+
 def logits_to_heatmap(logits: torch.Tensor) -> torch.Tensor:
     """Cell softmax, dustbin dropped, depth-to-space: ``(B, 65, Hc, Wc)`` -> ``(B, 8Hc, 8Wc)``.
 
