@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 
 N_PATCHES = (100, 300, 500)
-CNN_BACKENDS_FULL = ("onnx", "channels_last", "eager")
+CNN_BACKENDS_FULL = ("onnx", "openvino", "channels_last", "eager")
 
 
 def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:

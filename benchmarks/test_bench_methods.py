@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.perfguard import IS_REF_KEY, REFERENCE_ID, make_reference_op
+from bench.perfguard import IS_REF_KEY, REFERENCE_ID, benchmark_with_reference, make_reference_op
 from bench.registry import discover
 
 BUILTINS = sorted(name for name, info in discover().items() if info.origin == "built-in")
@@ -50,3 +50,43 @@ def test_method_frame(benchmark, perf, calib, frame_stream, name: str) -> None:
              n_tracked=float(np.mean([m.n_tracked for m in seen])),
              valid_frac=float(np.mean([m.valid for m in seen])))
     est.close()
+
+
+def test_ours_over_orb_lk(benchmark, perf, calib, frame_stream) -> None:
+    """The ratio that matters: ours' ``process`` over orb_lk's at equal ORB candidates and
+    equal LK settings (both take the shared tracker's defaults by reference), timed
+    interleaved: each round calls orb_lk then ours on the same frame. orb_lk's call is
+    this benchmark's interleaved reference, so its ``norm`` *is* the ratio ours / orb_lk
+    and the guard watches it (the reference id stays the suite's: the guard needs one)."""
+    from bench.tracking import tracker_conf
+
+    found = discover()
+    if not (found["ours"].available and found["orb_lk"].available):
+        pytest.skip("ours or orb_lk unavailable")
+    try:
+        ours = found["ours"].load()({"threads": perf.threads})
+        base = found["orb_lk"].load()(None)
+    except Exception as exc:
+        pytest.skip(f"set-up failed: {type(exc).__name__}: {exc}")
+    assert tracker_conf(ours.conf) == tracker_conf(base.conf)  # equal candidates and LK
+    for est in (ours, base):
+        est.reset(calib)
+    frames = frame_stream()
+    first = next(frames)
+    ours.process(first)
+    base.process(first)
+    current: list = [first]
+
+    def reference() -> None:  # orb_lk on the round's frame, right before ours on it
+        current[0] = next(frames)
+        base.process(current[0])
+
+    identity = ours.identity()
+    benchmark.group = "ratio:ours/orb_lk"
+    rounds, warmup = perf.rounds("frame")
+    benchmark.extra_info.update({"threads": perf.threads, "mode": perf.mode,
+                                 "norm_is": "ours / orb_lk process, interleaved",
+                                 "features": ours.conf["n_features"],
+                                 "backend": identity.get("backend")})
+    benchmark_with_reference(benchmark, lambda: ours.process(current[0]), rounds=rounds,
+                             warmup_rounds=warmup, reference=reference, ref_repeats=1)

@@ -201,6 +201,7 @@ def fig_spiral(run: RunData, traj: str, log: str, out_dir: Path) -> list[Path]:
 def all_figures(run: RunData, out_dir: str | Path) -> tuple[list[Path], list[str]]:
     """Draw every figure the run has data for. Returns (saved paths, skip notes)."""
     from bench.report import figures_features as ff
+    from bench.report import figures_stages as fst
     from bench.report import figures_summary as fs
 
     out_dir = Path(out_dir)
@@ -227,6 +228,7 @@ def all_figures(run: RunData, out_dir: str | Path) -> tuple[list[Path], list[str
              ("fig 23 speed", lambda: fs.fig_speed(run, out_dir)),
              ("rate", lambda: fs.fig_rate(run, out_dir)),
              ("fig 28 timing", lambda: fs.fig_timing(run, out_dir)),
+             ("per-stage timing", lambda: fst.fig_stages(run, out_dir)),
              ("pareto", lambda: fs.fig_pareto(run, out_dir))]
     paths: list[Path] = []
     skipped: list[str] = []
