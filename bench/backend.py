@@ -26,7 +26,11 @@ from bench.metrics import resample
 from bench.trajectory import Trajectory
 
 DEFAULT_BACKEND_CONF: dict[str, Any] = {
-    "derotation": "thesis",  # "thesis" (eq. 17-18) | "exact" (infinite homography)
+    # "exact" (infinite homography per feature) | "thesis" (eq. 17-18 on the mean flow).
+    # Exact by default: eq. 17-18 cancel yaw flow only for features centred on the
+    # principal point, so they penalise any method whose features are not (a subset
+    # selector above all); methods without per-feature data fall back to eq. 17-18.
+    "derotation": "exact",
     "altitude": "range",  # "range" (thesis: h = r) | "range_cos_tilt" (h = r cos(tilt))
     "range_model": "height",  # "height" (r = p_z / cos(tilt)) | "vz" (thesis eq. 23) | "off"
     "sigma_cam_mps": 0.05,  # camera velocity 1-sigma when the method gives no sigma_px
