@@ -92,6 +92,26 @@ def test_patches_match_slicing_and_are_normalised():
     np.testing.assert_allclose(norm.std(axis=(1, 2)), 1, atol=1e-4)
 
 
+@pytest.mark.parametrize("shape", [(400, 640), (40, 50), (20, 20)])
+def test_patches_equal_a_padded_copy_everywhere(shape):
+    # the reference: pad the whole frame (what extraction no longer does) and slice
+    rng = np.random.default_rng(1)
+    h, w = shape
+    img = rng.integers(0, 256, shape, dtype=np.uint8)
+    pts = np.c_[rng.uniform(-2, w + 2, 200), rng.uniform(-2, h + 2, 200)]
+    pad = cv2.copyMakeBorder(img, 16, 16, 16, 16, cv2.BORDER_REFLECT_101)
+    col = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
+    row = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+    ref = np.stack([pad[r:r + 32, c:c + 32] for r, c in zip(row, col, strict=True)])
+    np.testing.assert_array_equal(extract_patches(img, pts, normalise=False), ref)
+    x = ref.astype(np.float64)
+    want = (x - x.mean(axis=(1, 2), keepdims=True)) / np.maximum(
+        x.std(axis=(1, 2), keepdims=True), 1e-3)
+    got = extract_patches(img, pts)
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, want, atol=1e-4)
+
+
 def test_patches_at_borders_reflect_and_flat_patches_are_finite():
     img = np.arange(50 * 40, dtype=np.uint8).reshape(50, 40)
     raw = extract_patches(img, np.array([[0.0, 0.0], [39.0, 49.0]]), normalise=False)
