@@ -22,6 +22,7 @@ COMMANDS = (
     "bench.cli.run_cmd",
     "bench.cli.evaluate_cmd",
     "bench.cli.new_method_cmd",
+    "bench.cli.check_cmd",
     "bench.cli.report_cmd",
     "bench.cli.perf_cmd",
     "bench.cli.import_cmd",

@@ -35,7 +35,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from bench.estimator import Frame, Measurement, VelocityEstimator
+from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
 
 
 class {cls}(VelocityEstimator):
@@ -49,6 +49,9 @@ class {cls}(VelocityEstimator):
         self._prev = None  # previous frame, (H, W) uint8
 
     def process(self, frame: Frame) -> Measurement:
+        # A colour, float or wrongly sized frame: one clear error (bench check-method tests it)
+        check_image(frame.image, None if self._prev is None else self._prev.shape,
+                    owner=self.name, index=frame.index)
         prev, self._prev = self._prev, frame.image
         if prev is None:
             return Measurement.invalid(frame.t_ns)
@@ -69,14 +72,21 @@ class {cls}(VelocityEstimator):
                            points_px=p0[ok, 0], flow_px=flow)
 '''
 
-_TEST = '''"""Conformance test: the method follows the interface and measures a known shift."""
+_TEST = '''"""Conformance tests: the suite's checks (`bench check-method`), then a known shift."""
 
 import numpy as np
 
 from bench.calib import CameraCalib
+from bench.conformance import check_method
 from bench.estimator import Frame, ImuBatch, Measurement
 from bench.registry import check_estimator_class
 from {pkg}.estimator import {cls}
+
+
+def test_conformance():
+    """Interface, shapes and units, determinism, reset, no leaks, bad images."""
+    failed = [r for r in check_method("{pkg}.estimator:{cls}") if not r.ok]
+    assert not failed, "\\n".join(f"{{r.name}}: {{r.detail}}" for r in failed)
 
 
 def test_interface_and_known_shift():
