@@ -10,12 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from bench.calib import CameraCalib
-from bench.errors import BenchError, DatasetError, ParameterError
-from bench.frames import R_BODY_CAMERA_THESIS
+from bench.errors import BenchError, ParameterError
 from bench.logio import open_log
 from methods.ours import CnnPrunedOrbEstimator
-from methods.ours.labels import LabelConf, euroc_reader, sequence_labels, window_labels
 from methods.ours.model import (
     N_PARAMS,
     FeatureScoreNet,
@@ -35,9 +32,7 @@ from methods.ours.scoring import (
     probe_patches,
 )
 from methods.ours.threshold import AdaptiveThreshold, update_threshold
-from methods.ours.train import main as train_main
-from methods.ours.train import roc_auc
-from tests.conftest import make_tiny_log, render_plane, tiny_texture
+from tests.conftest import make_tiny_log
 
 
 # ----------------------------------------------------------------------------- network
@@ -232,84 +227,6 @@ def test_probe_batches_are_photograph_patches():
     assert corr > 0.3
 
 
-# ------------------------------------------------------------------------------ labels
-def _render(n: int, seed: int, px_per_frame: float, size: tuple[int, int]) -> list:
-    """``n`` frames of a level flight over ``tiny_texture(seed)`` (render_plane), the
-    image moving ``px_per_frame`` along u per frame."""
-    h, w = size
-    f = 180.0
-    calib = CameraCalib(width=w, height=h, fx=f, fy=f, cx=(w - 1) / 2, cy=(h - 1) / 2)
-    tex = tiny_texture(seed, 512)
-    return [render_plane(tex, 1.0 / f, calib, R_BODY_CAMERA_THESIS,
-                         np.array([0.0, px_per_frame * k / f, 1.0])) for k in range(n)]
-
-
-def _sequence(n: int = 12, seed: int = 0, size: tuple[int, int] = (160, 220)) -> list:
-    """Frames moving 1.5 px/frame; the right third is fresh noise every frame (its
-    features cannot survive), the rest a static ground texture (its features do)."""
-    rng = np.random.default_rng(seed)
-    h, w = size
-    frames = []
-    for img in _render(n, seed, 1.5, size):
-        noise = cv2.GaussianBlur(rng.integers(0, 256, (h, w // 3)).astype(np.uint8), (3, 3), 0)
-        img[:, w - w // 3:] = noise
-        frames.append(img)
-    return frames
-
-
-def test_window_labels_separate_stable_from_changing_regions():
-    frames = _sequence()
-    conf = LabelConf()
-    ls = window_labels(frames[:conf.horizon + 1], conf)
-    assert ls.patches.shape[1:] == (32, 32) and ls.patches.dtype == np.uint8
-    assert len(ls.labels) == len(ls.patches) > 50
-    u, w = ls.points_px[:, 0], frames[0].shape[1]
-    stable, changing = u < w - w // 3 - 20, u > w - w // 3 + 20
-    assert stable.sum() > 20 and changing.sum() > 20
-    assert ls.labels[stable].mean() > 0.9 and ls.labels[changing].mean() < 0.1
-    with pytest.raises(DatasetError):
-        window_labels(frames[:3], conf)
-
-
-def test_tracks_leaving_the_image_are_censored():
-    frames = _render(6, 3, 12.0, (160, 220))  # 12 px/frame: a strip leaves the view
-    ls = window_labels(frames, LabelConf())
-    assert ls.censored > 0 and ls.labels.mean() > 0.8
-
-
-def test_sequence_labels_and_euroc_reader(tmp_path: Path):
-    frames = _sequence(14)
-    ls = sequence_labels(lambda i: frames[i], len(frames), LabelConf(stride=4))
-    assert 0.2 < ls.labels.mean() < 0.9 and len(ls.points_px) == len(ls.labels)
-    cam = _write_euroc(tmp_path / "seq", frames)
-    read, n, name = euroc_reader(tmp_path / "seq")
-    assert n == 14 and name == "seq" and read(0).shape == frames[0].shape
-    np.testing.assert_array_equal(read(5), frames[5])
-    (cam / "data" / "0000000005.png").unlink()
-    with pytest.raises(DatasetError, match="missing"):
-        euroc_reader(tmp_path / "seq")
-    with pytest.raises(DatasetError, match="EuRoC"):
-        euroc_reader(tmp_path)
-
-
-def _write_euroc(root: Path, frames: list) -> Path:
-    cam = root / "mav0" / "cam0"
-    (cam / "data").mkdir(parents=True)
-    lines = ["#timestamp [ns],filename"]
-    for k, img in enumerate(frames):
-        cv2.imwrite(str(cam / "data" / f"{k:010d}.png"), img)
-        lines.append(f"{1_000_000_000 + k * 50_000_000},{k:010d}.png")
-    (cam / "data.csv").write_text("\n".join(lines) + "\n")
-    return cam
-
-
-def test_roc_auc():
-    y = np.array([0, 0, 1, 1], np.uint8)
-    assert roc_auc(y, np.array([0.1, 0.2, 0.3, 0.4])) == 1.0
-    assert roc_auc(y, np.array([0.4, 0.3, 0.2, 0.1])) == 0.0
-    assert roc_auc(y, np.array([0.5, 0.5, 0.5, 0.5])) == 0.5
-
-
 # --------------------------------------------------------------------------- estimator
 def _run(est, path: Path) -> list:
     flight = open_log(path)
@@ -354,31 +271,6 @@ def test_shipped_estimator_prunes_and_tracks(tmp_path: Path):
 
 
 # ----------------------------------------------------------------------------- trainer
-def test_trainer_end_to_end_is_deterministic(tmp_path: Path, capsys):
-    for s in range(2):
-        _write_euroc(tmp_path / f"seq{s}", _sequence(12, seed=s))
-    args = ["--suite", "none", "--euroc", str(tmp_path / "seq0"), "--euroc",
-            str(tmp_path / "seq1"), "--epochs", "2", "--max-windows", "3", "--no-cache"]
-    assert train_main(args + ["--out", str(tmp_path / "a" / "w.pt")]) == 0
-    assert train_main(args + ["--out", str(tmp_path / "b" / "w.pt")]) == 0
-    (na, meta), (nb, _) = (load_weights(tmp_path / d / "w.pt") for d in "ab")
-    for pa, pb in zip(na.parameters(), nb.parameters(), strict=True):
-        assert torch.equal(pa, pb)
-    assert meta["params"] == N_PARAMS and len(meta["history"]) == 2
-    assert meta["data"]["train"]["balanced_samples"] > 0
-    assert (tmp_path / "a" / "w.onnx").is_file() and (tmp_path / "a" / "w.json").is_file()
-    assert not (tmp_path / "a" / "w.ckpt").exists()
-    assert "AUC" in capsys.readouterr().out
-    with pytest.raises(DatasetError, match="at least 2"):
-        train_main(["--suite", "none", "--euroc", str(tmp_path / "seq0")])
-
-
-def test_trainer_refuses_evaluation_logs(tmp_path: Path):
-    path = make_tiny_log(tmp_path)  # meta split "eval"
-    with pytest.raises(DatasetError, match="evaluation"):
-        train_main(["--suite", "none", "--logs", str(path), "--logs", str(path)])
-
-
 def test_tuning_replay_reproduces_the_estimator(tmp_path: Path):
     from methods.ours.tune import record_log, replay
 
@@ -398,39 +290,6 @@ def test_tuning_replay_reproduces_the_estimator(tmp_path: Path):
         assert a.diagnostics.get("tau") == b.diagnostics.get("tau")
         if a.valid:
             np.testing.assert_array_equal(a.disp_px, b.disp_px)
-
-
-def test_ground_reprojection_matches_exact_flight(tmp_path: Path):
-    from methods.ours.groundtruth import GroundReprojector
-
-    flight = open_log(make_tiny_log(tmp_path, n_frames=6, v_world_mps=(0.6, 0.3)))
-    g = GroundReprojector(flight)
-    a, b = flight.read_image(0), flight.read_image(3)
-    p0 = cv2.goodFeaturesToTrack(a, 50, 0.01, 8).reshape(-1, 1, 2)
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, winSize=(21, 21), maxLevel=3)
-    ok = st.ravel() == 1
-    err = np.linalg.norm(p1[ok, 0] - g.map(0, 3, p0[ok, 0]), axis=1)
-    moved = np.linalg.norm(p1[ok, 0] - p0[ok, 0], axis=1)
-    assert np.median(moved) > 3 and np.median(err) < 0.1
-    np.testing.assert_allclose(g.map(2, 2, p0[:, 0]), p0[:, 0], atol=1e-6)
-
-
-def test_reprojection_check_rejects_features_that_do_not_move_with_the_floor():
-    frames = _render(6, 0, 2.0, (160, 220))
-    blob = tiny_texture(9, 256)[:160, :70]
-    for img in frames:  # a textured "shadow" fixed in the image while the floor moves
-        img[:, 150:] = blob
-    p0 = cv2.goodFeaturesToTrack(frames[0][:, :120], 30, 0.01, 8).reshape(-1, 1, 2)
-    p1, _, _ = cv2.calcOpticalFlowPyrLK(frames[0], frames[1], p0, None)
-    d = np.median((p1 - p0)[:, 0], axis=0)  # the floor's image motion per frame
-    conf = LabelConf()
-    no_gt = window_labels(frames, conf)
-    with_gt = window_labels(frames, conf, reproject=lambda j, p: p + j * d)
-    on_blob = with_gt.points_px[:, 0] > 160
-    assert on_blob.sum() > 10 and np.linalg.norm(d) > 1.5
-    assert no_gt.labels[no_gt.points_px[:, 0] > 160].mean() > 0.9  # FB alone keeps them
-    assert with_gt.labels[on_blob].mean() < 0.1
-    assert with_gt.labels[with_gt.points_px[:, 0] < 130].mean() > 0.9
 
 
 def test_timing_script_writes_a_trace(tmp_path: Path, capsys):

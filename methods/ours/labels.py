@@ -1,15 +1,30 @@
-"""Automatic survival labels for the patch CNN (thesis 2.6.1, 2.6.3).
+"""Survival labels from the deployed pipeline (thesis 2.6.1, 2.6.3).
 
-For a start frame k, ORB candidates (the estimator's detector) are tracked forward with
-pyramidal LK (the estimator's parameters) through frames k+1 .. k+L. A candidate
-*survives* (label 1) if every step succeeds: LK status ok both ways, a forward-backward
-error below ``fb_max_px`` and, where the sequence has ground-truth poses (generated
-logs), a reprojection error below ``reproj_max_px`` (the tracked point against the
-start point carried through the ground plane by the true poses: this catches features
-that track well but do not move with the floor, e.g. on the drone's shadow, a moving
-highlight or a 3-D object). It fails (label 0) at the first step that does not. A live
-track that reaches the image border is *censored* and dropped: leaving the field of
-view says nothing about the patch's appearance.
+For a start frame ``s`` the deployed detector (``ours``' effective ORB parameters, via
+:func:`bench.tracking.orb_detector` / :func:`~bench.tracking.detect_orb`) gives the
+candidates; each is tracked forward with the deployed LK (:func:`~bench.tracking.lk_params`,
+:func:`~bench.tracking.track_lk`, status including the minimum-eigenvalue test) through
+frames ``s+1 .. s+L``. A candidate *survives* (label 1) if every step succeeds "without
+exceeding a predefined reprojection error threshold" (thesis 2.6.1):
+
+* **exact flow** (generated logs with ``truth.npz``, :class:`bench.exactflow.ExactFlow`):
+  the drift ``|q_j - F_{s->s+j}(p)|`` of the track from the start point's true track
+  (the generator's noise-free poses and scene geometry: floor and box heights,
+  distortion) stays below ``drift_max_px`` at every step. Over L frames that bounds the
+  feature's mean flow error, i.e. its bias in eq. 15 (see :data:`DRIFT_MAX_PX`), while
+  LK's zero-mean per-step noise only grows as sqrt(L). Features on the drone's or a
+  person's shadow, a highlight, a moving object, a box edge (parallax, occlusion) or an
+  aliasing dot grid move unlike the surface under them and fail; so do LK losses and
+  drifts in low texture.
+* **forward-backward** (logs without exact flow: imported recordings, EuRoC): the
+  round-trip error of each step (track ``q_j`` back into frame ``j-1``) stays below
+  ``fb_max_px``. No ground truth is needed, as the thesis says.
+
+A track whose reference position (exact flow, else LK's) comes within ``border_px`` of
+the image border before it fails is *censored* and dropped: leaving the view says
+nothing about the patch. Tracking stores per-step errors, not labels, so the cache
+(:mod:`methods.ours.train`) is keyed by the tracking parameters only and the thresholds
+are applied when labels are read (:func:`labels_of`).
 
 Patches are kept raw (uint8) so that training normalises them with the very function
 the estimator uses.
@@ -18,149 +33,272 @@ the estimator uses.
 from __future__ import annotations
 
 import csv
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
-import cv2
 import numpy as np
 
 from bench.errors import DatasetError
+from bench.tracking import TRACKER_DEFAULTS, detect_orb, lk_params, orb_detector, track_lk
 from methods.ours.patches import extract_patches
+
+#: Cumulative drift bound over the L = 5 frames (px), i.e. a mean flow error (bias) of
+#: 0.3 px/frame. Eq. 15 averages the features' flows, so a feature's per-frame error
+#: ``e`` moves the measured velocity by ``e * Z * rate / f``: 1 px/frame = 0.057 m/s at
+#: Z = 1 m, f = 525 px, 30 Hz. The differences between methods are about 0.03 m/s
+#: (0.5 px/frame, which the old 4 px bound let through: it passes 0.8 px/frame). 0.3
+#: px/frame = 0.017 m/s, about half of those differences. A tighter bound (1 px: 0.2
+#: px/frame) fails a third of the candidates on smooth scenes through LK's zero-mean
+#: per-step noise alone (MODEL_CARD.md), which is no longer a bias eq. 15 keeps.
+DRIFT_MAX_PX = 1.5
+#: Forward-backward bound per step for logs without exact flow (px round trip).
+FB_MAX_PX = 0.25
+#: Start-point surface codes (``Tracks.surface``).
+SURF_UNKNOWN, SURF_FLOOR = -2, -1  # >= 0: index of the box the ray hits
+
+#: ``(i, j, (N, 2) px of frame i) -> (N, 2) px of frame j`` (exact or mocap flow).
+Mapper = Callable[[int, int, np.ndarray], np.ndarray]
+
+
+def deployed_tracker(conf: Mapping[str, Any] | None = None) -> tuple[tuple[str, Any], ...]:
+    """ORB + LK parameters of ``ours`` with ``conf`` overrides (its effective conf)."""
+    from methods.ours.estimator import CnnPrunedOrbEstimator
+
+    eff = CnnPrunedOrbEstimator(dict(conf or {})).conf  # validated like a run's
+    return tuple(sorted((k, eff[k]) for k in TRACKER_DEFAULTS))
 
 
 @dataclass(frozen=True)
 class LabelConf:
-    """Label-builder parameters (detector and LK match ``ours``' defaults)."""
+    """Label parameters. ``tracker``: the deployed ORB + LK parameters (never copied).
 
-    horizon: int = 5  # L, frames a feature must survive
-    fb_max_px: float = 0.25  # forward-backward error bound per step
-    reproj_max_px: float = 4.0  # ground-truth reprojection bound (mocap noise ~1 px)
-    border_px: float = 2.0  # a track within this margin of the border is censored
-    stride: int = 3  # start a window every `stride` frames
-    n_features: int = 500
-    fast_threshold: int = 20
-    scale_factor: float = 1.2
-    n_levels: int = 8
-    lk_window: int = 21
-    lk_levels: int = 3
-    lk_max_iter: int = 30
-    lk_eps: float = 0.01
+    Attributes:
+        horizon: L, frames a feature must survive.
+        drift_max_px: exact-flow drift bound at every step (px, cumulative).
+        fb_max_px: forward-backward error bound per step (px), logs without exact flow.
+        border_px: a reference position this close to the border censors the track; the
+            default keeps LK's window inside the image (half of ``lk_window``).
+        stride: a window starts every ``stride`` frames.
+    """
+
+    horizon: int = 5
+    drift_max_px: float = DRIFT_MAX_PX
+    fb_max_px: float = FB_MAX_PX
+    border_px: float = 10.0
+    stride: int = 3
+    tracker: tuple[tuple[str, Any], ...] = field(default_factory=deployed_tracker)
+
+    def tracker_conf(self) -> dict[str, Any]:
+        return dict(self.tracker)
+
+    def track_key(self) -> str:
+        """Stable key of what tracking depends on (the label cache key; no thresholds)."""
+        d = asdict(self)
+        d.pop("drift_max_px"), d.pop("fb_max_px")
+        return "v2," + ",".join(f"{k}={v}" for k, v in sorted(d.items()))
 
     def key(self) -> str:
-        """Stable text key of the parameters (for label caches)."""
+        """Stable key of every label parameter."""
         return ",".join(f"{k}={v}" for k, v in sorted(asdict(self).items()))
 
 
 @dataclass
-class LabelSet:
-    """Raw patches, labels and the count of censored tracks of one sequence.
+class Tracks:
+    """Candidates of one or more windows, tracked L steps: everything labels need.
 
     Attributes:
-        patches: ``(N, 32, 32)`` uint8 patches from the start frames.
-        labels: ``(N,)`` uint8, 1 = survived ``horizon`` frames.
-        censored: tracks dropped because they left the image.
-        points_px: ``(N, 2)`` keypoint positions ``(u, v)`` in the start frames.
+        patches: ``(N, 32, 32)`` uint8 raw patches from the start frames.
+        points_px: ``(N, 2)`` float32 keypoints ``(u, v)`` in the start frames.
+        window: ``(N,)`` int32 start-frame index of each candidate's window.
+        response: ``(N,)`` float32 ORB (Harris) response.
+        err_ref: ``(N, L)`` float32 drift from the start point's reference track (px;
+            exact or mocap flow) after each step, ``inf`` from an LK failure on, NaN
+            after the track left the view and everywhere when there is no reference.
+        err_fb: ``(N, L)`` float32 per-step forward-backward error (px), same conventions.
+        exit_step: ``(N,)`` int8 first step (1..L) at which the reference position is
+            within ``border_px`` of the border; L + 1 = never.
+        surface: ``(N,)`` int8 surface under the start point (:data:`SURF_FLOOR`, a box
+            index, :data:`SURF_UNKNOWN`).
+        box_edge: ``(N,)`` bool, the 32x32 patch spans more than one surface.
+        ref: "exact", "mocap" or "" (which reference ``err_ref`` holds).
     """
 
     patches: np.ndarray
-    labels: np.ndarray
-    censored: int = 0
-    points_px: np.ndarray | None = None
+    points_px: np.ndarray
+    window: np.ndarray
+    response: np.ndarray
+    err_ref: np.ndarray
+    err_fb: np.ndarray
+    exit_step: np.ndarray
+    surface: np.ndarray
+    box_edge: np.ndarray
+    ref: str = ""
+
+    ARRAYS = ("patches", "points_px", "window", "response", "err_ref", "err_fb",
+              "exit_step", "surface", "box_edge")
+
+    def __len__(self) -> int:
+        return int(len(self.window))
+
+    @classmethod
+    def empty(cls, horizon: int, ref: str = "") -> Tracks:
+        return cls(np.zeros((0, 32, 32), np.uint8), np.zeros((0, 2), np.float32),
+                   np.zeros(0, np.int32), np.zeros(0, np.float32),
+                   np.zeros((0, horizon), np.float32), np.zeros((0, horizon), np.float32),
+                   np.zeros(0, np.int8), np.zeros(0, np.int8), np.zeros(0, bool), ref)
+
+    @classmethod
+    def concat(cls, parts: Sequence[Tracks], horizon: int, ref: str = "") -> Tracks:
+        if not parts:
+            return cls.empty(horizon, ref)
+        return cls(*(np.concatenate([getattr(p, a) for p in parts]) for a in cls.ARRAYS),
+                   ref=parts[0].ref)
+
+    def subset(self, idx: np.ndarray) -> Tracks:
+        return Tracks(*(getattr(self, a)[idx] for a in self.ARRAYS), ref=self.ref)
 
 
-def _tracker(conf: LabelConf) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
-    kw = {"winSize": (conf.lk_window, conf.lk_window), "maxLevel": conf.lk_levels,
-          "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, conf.lk_max_iter,
-                       conf.lk_eps)}
-
-    def track(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p.reshape(-1, 1, 2), None, **kw)
-        return q.reshape(-1, 2), st.ravel() == 1
-
-    return track
+#: Failure reasons (``labels_of``): survived, LK lost it, error bound exceeded.
+REASON_OK, REASON_LK, REASON_ERR = 0, 1, 2
 
 
-Reprojector = Callable[[int, np.ndarray], np.ndarray]
+def labels_of(tr: Tracks, conf: LabelConf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Labels of tracked candidates under ``conf``'s thresholds.
+
+    The exact-flow error is used when the tracks have it, else forward-backward (a mocap
+    reference adds its gross cumulative check to forward-backward).
+
+    Returns:
+        ``(labels (N,) uint8, censored (N,) bool, reason (N,) int8)``; ``reason`` is the
+        cause of the first failing step (:data:`REASON_LK` / :data:`REASON_ERR`).
+    """
+    L = tr.err_ref.shape[1]
+    if tr.ref == "exact":
+        err, thr = tr.err_ref, conf.drift_max_px
+    else:
+        err, thr = tr.err_fb, conf.fb_max_px
+    steps = np.arange(1, L + 1)
+    live = steps[None, :] < tr.exit_step[:, None]  # steps before the track left the view
+    bad = live & ~(err < thr)  # inf (LK lost) and over-threshold steps
+    if tr.ref == "mocap":
+        bad |= live & ~(tr.err_ref < MOCAP_CUM_MAX_PX)
+    first_bad = np.where(bad.any(1), bad.argmax(1) + 1, L + 1)
+    censored = (tr.exit_step <= L) & (first_bad >= tr.exit_step)
+    labels = ((first_bad > L) & ~censored).astype(np.uint8)  # censored: dropped, not 1
+    fb = np.take_along_axis(err, np.clip(first_bad - 1, 0, L - 1)[:, None], 1)[:, 0]
+    reason = np.where(first_bad > L, REASON_OK,
+                      np.where(np.isinf(fb), REASON_LK, REASON_ERR)).astype(np.int8)
+    return labels, censored, reason
 
 
-def window_labels(frames: Sequence[np.ndarray], conf: LabelConf,
-                  orb: cv2.ORB | None = None, reproject: Reprojector | None = None) -> LabelSet:
-    """Labels of the candidates of ``frames[0]`` tracked through ``frames[1:]``.
+#: Gross cumulative bound against the mocap ground plane (only where exact flow is
+#: missing but mocap exists and bench.exactflow is unavailable): mocap noise ~1 px.
+MOCAP_CUM_MAX_PX = 4.0
+
+
+def _surfaces(flow: Any, s: int, p0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Surface under each start point and whether its 32x32 patch spans two surfaces."""
+    if flow is None or not hasattr(flow, "surface_points"):
+        return np.full(len(p0), SURF_UNKNOWN, np.int8), np.zeros(len(p0), bool)
+    R, c = flow.R_world_camera[s], flow.c_world_m[s]
+    _, centre = flow.surface_points(R, c, p0)
+    off = np.array([(dx, dy) for dx in (-15, 0, 15) for dy in (-15, 0, 15)], np.float64)
+    grid = (p0[:, None, :] + off[None]).reshape(-1, 2)
+    _, w = flow.surface_points(R, c, grid)
+    w = w.reshape(len(p0), len(off))
+    return centre.astype(np.int8), (w != w[:, :1]).any(1)
+
+
+def track_window(frames: Sequence[np.ndarray], conf: LabelConf, *, start: int = 0,
+                 orb: Any = None, flow: Any = None, ref: str = "") -> Tracks:
+    """Track the deployed candidates of ``frames[0]`` through ``frames[1:]``.
 
     Args:
         frames: ``L + 1`` consecutive ``(H, W)`` uint8 frames.
-        reproject: ``(j, (N, 2) px in frames[0]) -> (N, 2) px in frames[j]`` from ground
-            truth, or None (no reprojection check).
+        start: index of ``frames[0]`` in its sequence (for ``flow`` and ``window``).
+        orb: the deployed detector (built from ``conf.tracker`` when None).
+        flow: reference with ``map(i, j, (N, 2)) -> (N, 2)`` (an ExactFlow or a mocap
+            GroundReprojector), or None.
+        ref: "exact" or "mocap" (what ``flow`` is; "" without one).
+
+    Raises:
+        DatasetError: not ``L + 1`` frames.
     """
-    if len(frames) != conf.horizon + 1:
-        raise DatasetError(f"window_labels needs {conf.horizon + 1} frames, got {len(frames)}")
-    orb = orb or cv2.ORB_create(nfeatures=conf.n_features, scaleFactor=conf.scale_factor,
-                                nlevels=conf.n_levels, fastThreshold=conf.fast_threshold)
-    kps = orb.detect(frames[0], None)
-    if not kps:
-        return LabelSet(np.zeros((0, 32, 32), np.uint8), np.zeros(0, np.uint8), 0,
-                        np.zeros((0, 2), np.float32))
-    p0 = cv2.KeyPoint_convert(kps).reshape(-1, 2).astype(np.float32)
-    track = _tracker(conf)
+    L = conf.horizon
+    if len(frames) != L + 1:
+        raise DatasetError(f"track_window needs {L + 1} frames, got {len(frames)}")
+    tc = conf.tracker_conf()
+    cand = detect_orb(orb or orb_detector(tc), frames[0])
+    n = len(cand)
+    if n == 0:
+        return Tracks.empty(L, ref)
+    lk = lk_params(tc)
     h, w = frames[0].shape
     lo, hi = conf.border_px, np.array([w - 1, h - 1]) - conf.border_px
-    alive = np.ones(len(p0), bool)
-    censored = np.zeros(len(p0), bool)
+    p0 = cand.points_px.astype(np.float32)
+    err_ref = np.full((n, L), np.nan, np.float32)
+    err_fb = np.full((n, L), np.nan, np.float32)
+    exit_step = np.full(n, L + 1, np.int8)
+    lost = np.zeros(n, bool)
     p = p0.copy()
-    for j in range(1, len(frames)):
+    for j in range(1, L + 1):
         a, b = frames[j - 1], frames[j]
-        idx = np.flatnonzero(alive)  # only live tracks are followed further
+        idx = np.flatnonzero(~lost & (exit_step > L))  # live tracks only
         if idx.size == 0:
             break
-        q, ok_f = track(a, b, p[idx])
-        r, ok_b = track(b, a, q)
+        q, ok = track_lk(a, b, p[idx], lk)
+        r, ok_b = track_lk(b, a, q, lk)
         fb = np.linalg.norm(r - p[idx], axis=1)
-        ok = ok_f & ok_b & (fb < conf.fb_max_px)
-        if reproject is not None:
-            ok &= np.linalg.norm(q - reproject(j, p0[idx]), axis=1) < conf.reproj_max_px
-        outside = np.any((q < lo) | (q > hi), axis=1)
-        censored[idx[outside]] = True  # left the view: neither survival nor failure
-        alive[idx[~ok | outside]] = False
+        err_fb[idx, j - 1] = np.where(ok & ok_b, fb, np.inf)
+        if flow is not None:
+            ref_pos = flow.map(start, start + j, p0[idx])  # the start point's true track
+            e = np.linalg.norm(q - ref_pos, axis=1)  # cumulative drift from it
+            err_ref[idx, j - 1] = np.where(ok & np.isfinite(e), e, np.inf)
+        else:
+            ref_pos = q
+        outside = ~np.all((ref_pos >= lo) & (ref_pos <= hi), axis=1)  # NaN: outside too
+        exit_step[idx[outside]] = j
+        err_ref[idx[outside], j - 1] = np.nan
+        err_fb[idx[outside], j - 1] = np.nan
+        newly_lost = idx[~ok & ~outside]
+        lost[newly_lost] = True
+        err_ref[newly_lost, j:] = np.inf if flow is not None else np.nan
+        err_fb[newly_lost, j:] = np.inf
         p[idx] = q
-    keep = ~censored
-    patches = extract_patches(frames[0], p0[keep], normalise=False)
-    return LabelSet(patches, alive[keep].astype(np.uint8), int(censored.sum()), p0[keep])
+    surface, box_edge = _surfaces(flow if ref == "exact" else None, start, p0)
+    return Tracks(extract_patches(frames[0], p0, normalise=False), p0,
+                  np.full(n, start, np.int32), cand.response.astype(np.float32),
+                  err_ref, err_fb, exit_step, surface, box_edge, ref)
 
 
-def sequence_labels(read: Callable[[int], np.ndarray], n_frames: int, conf: LabelConf,
-                    *, max_windows: int | None = None,
-                    mapper: Callable[[int, int, np.ndarray], np.ndarray] | None = None
-                    ) -> LabelSet:
-    """Labels over one sequence: a window of ``L + 1`` frames every ``stride`` frames.
+def window_starts(n_frames: int, conf: LabelConf, max_windows: int | None) -> np.ndarray:
+    """Start frames: every ``stride`` frames, an evenly spaced subset of ``max_windows``."""
+    starts = np.arange(0, n_frames - conf.horizon, conf.stride)
+    if max_windows is not None and len(starts) > max_windows:
+        starts = starts[np.linspace(0, len(starts) - 1, max_windows).round().astype(int)]
+    return starts
+
+
+def sequence_tracks(read: Callable[[int], np.ndarray], n_frames: int, conf: LabelConf, *,
+                    max_windows: int | None = None, flow: Any = None, ref: str = "") -> Tracks:
+    """:func:`track_window` over one sequence (windows from :func:`window_starts`).
 
     Args:
         read: ``index -> (H, W) uint8`` frame reader.
         n_frames: frames in the sequence.
-        max_windows: evenly spaced subset of at most this many windows (None: all).
-        mapper: ``(i, j, (N, 2) px of frame i) -> (N, 2) px of frame j`` from ground
-            truth (:class:`~methods.ours.groundtruth.GroundReprojector`), or None.
+        flow, ref: reference flow of the sequence (see :func:`track_window`).
     """
-    starts = np.arange(0, n_frames - conf.horizon, conf.stride)
-    if max_windows is not None and len(starts) > max_windows:
-        starts = starts[np.linspace(0, len(starts) - 1, max_windows).round().astype(int)]
-    orb = cv2.ORB_create(nfeatures=conf.n_features, scaleFactor=conf.scale_factor,
-                         nlevels=conf.n_levels, fastThreshold=conf.fast_threshold)
+    orb = orb_detector(conf.tracker_conf())
     cache: dict[int, np.ndarray] = {}
-    parts: list[LabelSet] = []
-    for s in starts:
+    parts = []
+    for s in window_starts(n_frames, conf, max_windows):
         idx = range(int(s), int(s) + conf.horizon + 1)
         cache = {i: cache[i] if i in cache else read(i) for i in idx}  # reuse overlaps
-        rep = None if mapper is None else \
-            (lambda j, pts, s0=int(s): mapper(s0, s0 + j, pts))
-        parts.append(window_labels([cache[i] for i in idx], conf, orb, rep))
-    if not parts:
-        return LabelSet(np.zeros((0, 32, 32), np.uint8), np.zeros(0, np.uint8), 0,
-                        np.zeros((0, 2), np.float32))
-    return LabelSet(np.concatenate([q.patches for q in parts]),
-                    np.concatenate([q.labels for q in parts]),
-                    sum(q.censored for q in parts),
-                    np.concatenate([q.points_px for q in parts]))
+        parts.append(track_window([cache[i] for i in idx], conf, start=int(s), orb=orb,
+                                  flow=flow, ref=ref))
+    return Tracks.concat(parts, conf.horizon, ref)
 
 
 def euroc_reader(root: str | Path) -> tuple[Callable[[int], np.ndarray], int, str]:
@@ -174,6 +312,8 @@ def euroc_reader(root: str | Path) -> tuple[Callable[[int], np.ndarray], int, st
     Raises:
         DatasetError: the folder is not an EuRoC camera sequence.
     """
+    import cv2
+
     root = Path(root)
     cam = next((c for c in (root / "mav0" / "cam0", root / "cam0", root)
                 if (c / "data.csv").is_file()), None)
