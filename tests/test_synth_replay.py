@@ -13,7 +13,7 @@ from bench.synth import phenomena
 from bench.synth.generate import FlightSpec, generate_log
 from bench.synth.motion import Motion, MotionParams
 from bench.synth.render import CameraParams
-from bench.synth.replay import ReplayMotion, ReplayParams, read_trajectory
+from bench.synth.replay import FIT_PAD_S, ReplayMotion, ReplayParams, read_trajectory
 
 
 def _recording(tmp_path: Path, fmt: str) -> tuple[Path, Motion]:
@@ -38,16 +38,18 @@ def test_replay_reproduces_the_recording(tmp_path: Path, fmt: str) -> None:
     t, p, _ = read_trajectory(f)
     assert t[0] == 0.0 and len(t) == 600
     r = ReplayMotion(ReplayParams(str(f), recentre=False, altitude_m=None))
-    tt = np.arange(0.5, 5.5, 0.05)
+    # The flight keeps FIT_PAD_S away from the recording's ends (no spline end effect).
+    assert r.duration_s == pytest.approx(6.0 - 0.01 - 2 * FIT_PAD_S, abs=0.01)
+    tt = np.arange(0.0, r.duration_s, 0.05)
     pr, vr, ar = r.kinematics(tt)
-    p0, v0, a0 = m.kinematics(tt)
+    p0, v0, a0 = m.kinematics(tt + FIT_PAD_S)
     assert np.abs(pr - p0).max() < 1e-4
     assert np.abs(vr - v0).max() < 5e-3
     assert np.abs(ar - a0).max() < 0.05
     # Heading follows the recorded yaw (circle: body x along the velocity).
-    yaw_err = np.angle(np.exp(1j * (r.yaw(tt) - m.yaw(tt))))
+    yaw_err = np.angle(np.exp(1j * (r.yaw(tt) - m.yaw(tt + FIT_PAD_S))))
     assert np.abs(yaw_err).max() < 0.02
-    v_true = m.kinematics(np.arange(0.0, 6.0, 0.01))[1]
+    v_true = m.kinematics(np.arange(FIT_PAD_S, 6.0 - FIT_PAD_S, 0.01))[1]
     assert r.speed_mps == pytest.approx(np.linalg.norm(v_true[:, :2], axis=1).mean(), abs=2e-3)
 
 
@@ -65,7 +67,8 @@ def test_replay_log_is_generated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     monkeypatch.setenv("OFBENCH_CACHE", str(tmp_path / "cache"))
     f, _ = _recording(tmp_path, "euroc")
     cam = CameraParams(width=96, height=64, fx=200.0, fy=200.0, cx=48.0, cy=32.0)
-    spec = FlightSpec("rp", ReplayParams(str(f), duration_s=0.6), scene="mat_eval", camera=cam)
+    spec = FlightSpec("rp", ReplayParams(str(f), start_s=1.0, duration_s=0.6), scene="mat_eval",
+                      camera=cam)
     log = open_log(generate_log(spec, tmp_path / "log"))
     assert log.meta["trajectory"] == "replay"
     assert log.meta["provenance"]["parameters"]["motion"]["file_sha256"]
@@ -102,5 +105,30 @@ def test_heading_of_an_x_up_body_frame(tmp_path: Path) -> None:
     f = tmp_path / "xup.txt"
     np.savetxt(f, np.c_[t, np.zeros((len(t), 2)), np.ones(len(t)), q])
     r = ReplayMotion(ReplayParams(str(f)))
-    tt = np.linspace(0.5, 2.5, 20)
+    tt = np.linspace(0.0, 2.0, 20)
     assert np.allclose(np.diff(r.yaw(tt)) / np.diff(tt), 0.3, atol=0.01)
+
+
+@pytest.mark.parametrize("noise_m", [0.0, 3e-4])
+def test_replayed_body_rates_stay_within_the_recorded_ones(tmp_path: Path,
+                                                           noise_m: float) -> None:
+    """No end effect of the spline fit: the gyro of a replay never exceeds the recording's
+    rates (the natural spline's zero end acceleration once gave a 23 rad/s spike)."""
+    m = Motion(MotionParams("aggressive", 1.0, 12.0, seed=3))
+    t = np.arange(0.0, 12.0, 0.005)  # 200 Hz mocap
+    p = m.kinematics(t)[0] + np.random.default_rng(0).normal(0.0, noise_m, (len(t), 3))
+    q = m.rotation(t).as_quat()
+    f = tmp_path / "aggr.txt"
+    np.savetxt(f, np.c_[t, p, q])
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_quat(q)
+    recorded = np.linalg.norm((rot[:-1].inv() * rot[1:]).as_rotvec(), axis=1) / 0.005
+    limit = (1.05 if noise_m == 0 else 1.3) * recorded.max()
+    for kw in ({"start_s": 3.0, "duration_s": 5.0}, {"start_s": 6.0}, {}):
+        r = ReplayMotion(ReplayParams(str(f), **kw))
+        tt = np.arange(0.0, r.duration_s, 0.001)
+        w = np.linalg.norm(r.body_rates(tt), axis=1)
+        assert w.max() < limit, (kw, w.max(), recorded.max())
+        wanted = kw.get("duration_s") or 12.0 - kw.get("start_s", 0.0)
+        assert wanted - 2 * FIT_PAD_S - 0.01 <= r.duration_s <= wanted

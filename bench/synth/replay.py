@@ -2,7 +2,15 @@
 
 The recorded positions are fitted with a cubic smoothing spline per axis (C2, smoothing
 chosen by generalised cross-validation), so velocity and acceleration exist and the IMU
-integrates back to the poses. Attitude follows the dynamics as for the commanded flights
+integrates back to the poses. A smoothing spline is "natural": its acceleration is forced
+to zero at the ends of the fit, so near them the fitted attitude (thrust along ``a - g``)
+swings back to level within a few samples, which showed as a 23 rad/s gyro spike in the
+last samples of a window. The fit therefore extends up to :data:`FIT_CONTEXT_S` beyond
+the flown window into the recording, and the flown window keeps at least
+:data:`FIT_PAD_S` away from the recording's ends (a window that reaches them is
+shortened), so the flown part never sees the spline's ends. (Extrapolating the recording
+instead was tried: any guess of the future leaves an acceleration step at the join.)
+Attitude follows the dynamics as for the commanded flights
 (thrust along ``a - g``); the yaw is taken from the recording's heading (or held), so a
 downward camera can be put on any mocap path whatever the recorded body frame was.
 """
@@ -20,6 +28,12 @@ from scipy.spatial.transform import Rotation
 from bench.errors import DatasetError
 from bench.synth.motion import attitude_from_accel, body_rates
 
+#: Least recording kept on each side of the flown window in the spline fit (s).
+FIT_PAD_S = 0.5
+#: Most recording fitted on each side of the window (s): GCV picks the smoothing more
+#: reliably with more samples (a 6 s fit of 0.3 mm mocap noise was under-smoothed).
+FIT_CONTEXT_S = 10.0
+
 
 @dataclass(frozen=True)
 class ReplayParams:
@@ -29,8 +43,10 @@ class ReplayParams:
         replay: path of a TUM (``t x y z qx qy qz qw``, seconds) or EuRoC CSV
             (``t_ns, p_x, p_y, p_z, q_w, q_x, q_y, q_z, ...``) file.
         format: ``"tum"``, ``"euroc"`` or ``"auto"`` (comma-separated -> EuRoC).
-        start_s: seconds skipped at the start of the recording.
-        duration_s: seconds flown (None: to the end).
+        start_s: seconds skipped at the start of the recording (at least
+            :data:`FIT_PAD_S`: the flight starts there when start_s is smaller).
+        duration_s: seconds flown (None: to the end); the flight ends at least
+            :data:`FIT_PAD_S` before the recording does.
         altitude_m: shift z so the median height above the floor is this (None: keep
             the file's z, the floor being z = 0).
         recentre: move the mean horizontal position to the origin.
@@ -48,6 +64,7 @@ class ReplayParams:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["file_sha256"] = _sha256(Path(self.replay))  # the cache key follows the content
+        d["fit"] = f"padded {FIT_PAD_S} s"  # replays before the end-effect fix had none
         return d
 
 
@@ -98,30 +115,36 @@ class ReplayMotion:
         if params.yaw not in ("file", "hold"):
             raise DatasetError(f"replay yaw must be 'file' or 'hold', got '{params.yaw}'")
         t, p, q = read_trajectory(params.replay, params.format)
-        keep = t >= params.start_s
-        if params.duration_s is not None:
-            keep &= t <= params.start_s + params.duration_s
-        if keep.sum() < 10:
-            raise DatasetError(f"{params.replay}: fewer than 10 samples in the chosen span")
-        t, p, q = t[keep] - params.start_s, p[keep], q[keep]
+        # Flown window [w0, w1], at least FIT_PAD_S inside the recording at both ends.
+        w1 = t[-1] if params.duration_s is None else params.start_s + params.duration_s
+        w0, w1 = max(params.start_s, t[0] + FIT_PAD_S), min(w1, t[-1] - FIT_PAD_S)
+        inside = (t >= w0) & (t <= w1)
+        if inside.sum() < 10:
+            raise DatasetError(f"{params.replay}: fewer than 10 samples in the chosen span "
+                               f"(the fit keeps {FIT_PAD_S} s of the file's ends out of it)")
+        w1 = float(t[inside][-1])
         self.params = params
-        self.duration_s = float(t[-1])
-        p = p.copy()
-        if params.recentre:
-            p[:, :2] -= p[:, :2].mean(0)
-        if params.altitude_m is not None:
-            p[:, 2] += params.altitude_m - np.median(p[:, 2])
-        self._pos = [make_smoothing_spline(t, p[:, i]) for i in range(3)]
-        self._vel = [s.derivative(1) for s in self._pos]
-        self._acc = [s.derivative(2) for s in self._pos]
+        self.duration_s = float(w1 - w0)
         R = Rotation.from_quat(q).as_matrix()
         # Heading: body x when it stays mostly horizontal (FLU / FRD bodies); otherwise
         # the more horizontal of y and z (EuRoC's IMU frame has x up).
-        tilt = [float(np.abs(R[:, 2, i]).mean()) for i in range(3)]
+        tilt = [float(np.abs(R[inside, 2, i]).mean()) for i in range(3)]
         axis = 0 if tilt[0] < 0.5 else 1 + int(np.argmin(tilt[1:]))
         yaw = np.unwrap(np.arctan2(R[:, 1, axis], R[:, 0, axis]))
-        self._yaw = make_smoothing_spline(t, yaw) if params.yaw == "file" else None
-        _, v, _ = self.kinematics(t)
+        # Fit on the window plus up to FIT_CONTEXT_S of recording around it.
+        fit = (t >= w0 - FIT_CONTEXT_S) & (t <= w1 + FIT_CONTEXT_S)
+        t, yp = t[fit] - w0, np.c_[p[fit], yaw[fit]]
+        inside = (t >= 0) & (t <= w1 - w0)
+        p = yp[:, :3].copy()
+        if params.recentre:
+            p[:, :2] -= p[inside, :2].mean(0)
+        if params.altitude_m is not None:
+            p[:, 2] += params.altitude_m - np.median(p[inside, 2])
+        self._pos = [make_smoothing_spline(t, p[:, i]) for i in range(3)]
+        self._vel = [s.derivative(1) for s in self._pos]
+        self._acc = [s.derivative(2) for s in self._pos]
+        self._yaw = make_smoothing_spline(t, yp[:, 3]) if params.yaw == "file" else None
+        _, v, _ = self.kinematics(t[inside])
         self.speed_mps = float(np.round(np.mean(np.linalg.norm(v[:, :2], axis=1)), 3))
 
     def kinematics(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
