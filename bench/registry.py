@@ -35,6 +35,8 @@ class MethodInfo:
     error: str | None = None
     description: str = ""
     default_conf: dict[str, Any] = field(default_factory=dict)
+    #: Top-level module whose absence made the import fail (ModuleNotFoundError), if so.
+    missing_module: str | None = None
 
     @property
     def available(self) -> bool:
@@ -81,6 +83,9 @@ def _info(name: str, target: str, origin: str) -> MethodInfo:
         cls = _import_target(target)
     except PluginError as exc:
         info.error = str(exc)
+        cause = exc.__cause__
+        if isinstance(cause, ModuleNotFoundError) and cause.name:
+            info.missing_module = cause.name.split(".")[0]
         return info
     info.cls = cls
     info.description = cls.description
@@ -99,6 +104,25 @@ def discover() -> dict[str, MethodInfo]:
         origin = "built-in" if _dist_name(ep) == DISTRIBUTION else "entry point"
         found[ep.name] = _info(ep.name, ep.value, origin)
     return found
+
+
+def optional_modules(dist: str = DISTRIBUTION) -> set[str]:
+    """Import names of the distribution's optional dependencies (its extras), e.g.
+    ``{"rosbags", "h5py", "pyarrow"}``: a method missing one of these may be skipped."""
+    import re
+    from importlib.metadata import PackageNotFoundError, requires
+
+    try:
+        reqs = requires(dist) or []
+    except PackageNotFoundError:
+        return set()
+    out = set()
+    for req in reqs:
+        if "extra ==" in req:
+            name = re.match(r"[A-Za-z0-9_.\-]+", req)
+            if name and name.group(0).lower() != dist:
+                out.add(name.group(0).lower().replace("-", "_"))
+    return out
 
 
 def _dist_name(ep: Any) -> str:

@@ -11,9 +11,19 @@ import numpy as np
 import pytest
 
 from bench.perfguard import IS_REF_KEY, REFERENCE_ID, benchmark_with_reference, make_reference_op
-from bench.registry import discover
+from bench.registry import discover, optional_modules
 
 BUILTINS = sorted(name for name, info in discover().items() if info.origin == "built-in")
+
+
+def _skip_only_for_optional_dependency(name: str, info) -> None:
+    """Skip an unavailable method only when what it lacks is a declared optional
+    dependency (an extra of ofbench); any other import failure is a broken method."""
+    if info.available:
+        return
+    if info.missing_module in optional_modules():
+        pytest.skip(f"{name} needs the optional {info.missing_module}: {info.error}")
+    pytest.fail(f"{name} unavailable: {info.error}")
 
 
 @pytest.mark.benchmark(group="reference")
@@ -28,18 +38,18 @@ def test_reference_op(benchmark, perf) -> None:
 def test_method_frame(benchmark, perf, calib, frame_stream, name: str) -> None:
     """``process`` of one 640x400 frame (previous frame already seen), steady state."""
     info = discover()[name]
-    if not info.available:
-        pytest.skip(f"{name} unavailable: {info.error}")
+    _skip_only_for_optional_dependency(name, info)
     benchmark.group = f"method:{name}"
-    try:
-        # A method with its own thread knob (e.g. ONNX Runtime's) gets the pinned count.
-        conf = {"threads": perf.threads} if isinstance(info.default_conf.get("threads"),
-                                                       int) else None
-        est = info.load()(conf)
-        est.reset(calib)
-        identity = est.identity()
-    except Exception as exc:  # e.g. weights not trained yet: reported, not a failure here
-        pytest.skip(f"{name} set-up failed: {type(exc).__name__}: {exc}")
+    # A method with its own thread knob (e.g. ONNX Runtime's) gets the pinned count.
+    conf = {"threads": perf.threads} if isinstance(info.default_conf.get("threads"),
+                                                   int) else None
+    est = info.load()(conf)  # a set-up failure (e.g. missing weights) fails the benchmark
+    if est.uses_exact_flow:  # a reference method: any exact flow times the same work
+        from bench.conformance import ShiftExactFlow
+
+        est.set_exact_flow(ShiftExactFlow())
+    est.reset(calib)
+    identity = est.identity()
     frames = frame_stream()
     est.process(next(frames))  # the first frame has no pair
     seen = [est.process(next(frames)) for _ in range(4)]
@@ -61,13 +71,10 @@ def test_ours_over_orb_lk(benchmark, perf, calib, frame_stream) -> None:
     from bench.tracking import tracker_conf
 
     found = discover()
-    if not (found["ours"].available and found["orb_lk"].available):
-        pytest.skip("ours or orb_lk unavailable")
-    try:
-        ours = found["ours"].load()({"threads": perf.threads})
-        base = found["orb_lk"].load()(None)
-    except Exception as exc:
-        pytest.skip(f"set-up failed: {type(exc).__name__}: {exc}")
+    for name in ("ours", "orb_lk"):
+        _skip_only_for_optional_dependency(name, found[name])
+    ours = found["ours"].load()({"threads": perf.threads})
+    base = found["orb_lk"].load()(None)
     assert tracker_conf(ours.conf) == tracker_conf(base.conf)  # equal candidates and LK
     for est in (ours, base):
         est.reset(calib)

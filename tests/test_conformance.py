@@ -196,3 +196,17 @@ def test_check_method_cli_passes_builtin_and_fails_broken_plugin(
     assert "checks failed" in out.err
     assert main(["check-method", "nope"]) == 1
     assert "unknown method 'nope'" in capsys.readouterr().err
+
+
+def test_benchmark_skips_only_a_declared_optional_dependency() -> None:
+    from benchmarks.test_bench_methods import _skip_only_for_optional_dependency
+
+    def unavailable(module: str | None) -> MethodInfo:
+        return MethodInfo(name="m", target="m:M", origin="path", error="import failed",
+                          missing_module=module)
+
+    with pytest.raises(pytest.skip.Exception, match="needs the optional h5py"):
+        _skip_only_for_optional_dependency("m", unavailable("h5py"))  # an extra: io
+    for module in ("torch", None):  # a core dependency, or a plain bug in the plug-in
+        with pytest.raises(pytest.fail.Exception, match="m unavailable"):
+            _skip_only_for_optional_dependency("m", unavailable(module))
