@@ -163,7 +163,7 @@ def test_hard_suite_covers_speeds_rates_and_every_phenomenon_on_eval_scenes() ->
     assert {(s.motion.speed_mps, s.camera.rate_hz) for s in lab} == {
         (v, r) for v in (1.0, 1.5) for r in (30.0, 60.0, 120.0)}
     assert len({(s.scene, s.seed, s.phenomena, s.motion.seed) for s in lab}) == 1
-    assert 2000 <= sum(_frames(s) for s in hard) <= 3000  # about 5 min to generate
+    assert 1500 <= sum(_frames(s) for s in hard) <= 2600  # minutes to generate, not hours
 
 
 def test_train_suite_shares_the_phenomena_and_speeds_not_the_layouts() -> None:

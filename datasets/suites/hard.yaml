@@ -4,16 +4,18 @@
 # strengths. The speed x camera-rate matrix (30 / 60 / 120 Hz) shares one seed, path and
 # scene, so error against speed and frame rate is a clean curve; three more flights cover
 # low light, repetitive / low-texture floors and the small boxes on other eval scenes.
-# 640x400, 5 s each: 2 x (145 + 288 + 577) + 145 + 288 + 145 = 2598 frames.
+# 640x400, 4 s each (0.3 s hover, 0.7 s ramp, 3 s at speed):
+# 2 x (115 + 228 + 457) + 115 + 228 + 115 = 2058 frames. Fast flight is expensive to
+# render: up to ~20 sub-frames per exposure (motion blur), about 0.25 s of CPU per frame.
 name: hard
-description: aggressive 1.0/1.5 m/s x 30/60/120 Hz over eval scenes with clutter, person shadow, moving object, AE jumps, 5 s each
+description: aggressive 1.0/1.5 m/s x 30/60/120 Hz over eval scenes with clutter, person shadow, moving object, AE jumps, 4 s each
 defaults:
   scene: gravel
   lighting: normal
   seed: 1301  # one seed for the matrix: same boxes, person, robot, AE jumps and noise draws
   phenomena: [shadow, flicker, specular, clutter, person_shadow, moving_object, autoexposure]
   flicker_depth: 0.05
-  motion: {kind: aggressive, duration_s: 5.0, altitude_m: 1.0, hover_s: 0.3, ramp_s: 0.7,
+  motion: {kind: aggressive, duration_s: 4.0, altitude_m: 1.0, hover_s: 0.3, ramp_s: 0.7,
            amplitude_m: 0.6, seed: 13}
   camera: {width: 640, height: 400, fx: 525.0, fy: 525.0, cx: 320.0, cy: 200.0, rate_hz: 30.0}
 matrix:
