@@ -258,6 +258,9 @@ def test_shipped_estimator_prunes_and_tracks(tmp_path: Path):
     ms = _run(est, path)
     taus = [m.diagnostics["tau"] for m in ms[1:]]
     assert all(0.5 <= t <= 0.8 for t in taus)
+    # the checks under `if m.valid` below must run: a textured exact flight tracks
+    n_valid = sum(m.valid for m in ms[1:])
+    assert n_valid >= len(ms[1:]) - 1, [m.valid for m in ms]
     for m in ms[1:]:
         assert m.n_tracked <= m.n_selected <= m.n_detected
         assert m.n_selected == int((m.extras["candidate_scores"] > m.diagnostics["tau"]).sum())
