@@ -97,3 +97,25 @@ def test_bad_specs_are_dataset_errors(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="phenomena"):
         generate_log(_spec(phenomena=("rain",)), tmp_path / "x")
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("rate_hz", [60.0, 120.0])
+def test_high_camera_rates_end_to_end(tmp_path: Path, rate_hz: float) -> None:
+    cam = CameraParams(width=96, height=64, fx=120.0, fy=120.0, cx=48.0, cy=32.0,
+                       rate_hz=rate_hz)
+    spec = FlightSpec("hr", MotionParams("aggressive", 1.0, 0.6, hover_s=0.1, ramp_s=0.2,
+                                         amplitude_m=0.2), scene="mat_eval", camera=cam,
+                      lighting="low", seed=2)
+    log = open_log(generate_log(spec, tmp_path / f"hr{rate_hz:g}"))
+    assert len(log) == int(0.4e9 // round(1e9 / rate_hz)) + 1
+    assert log.meta["rates_hz"]["camera"] == rate_hz
+    period = np.diff(log.frame_t_ns)
+    assert np.abs(period - 1e9 / rate_hz).max() <= 1
+    from bench.logio import read_truth
+
+    truth = read_truth(log.path)
+    # Low light wants the 14 ms cap; a global shutter cannot expose longer than a frame.
+    assert truth["exposure_s"].max() <= 0.95 / rate_hz + 1e-12
+    assert truth["exposure_s"].max() == pytest.approx(min(0.014, 0.95 / rate_hz))
+    assert np.array_equal(truth["frame_t_ns"], log.frame_t_ns)
+

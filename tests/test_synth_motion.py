@@ -138,3 +138,23 @@ def test_mocap_frame_and_noise() -> None:
 def test_bad_trajectory_is_a_dataset_error() -> None:
     with pytest.raises(DatasetError, match="unknown trajectory"):
         Motion(MotionParams("zigzag", 0.5, 5.0))
+
+
+@pytest.mark.parametrize("speed", [1.0, 1.5])
+def test_aggressive_path_speed_extent_and_body_rates(speed: float) -> None:
+    m = Motion(MotionParams("aggressive", speed, 30.0, hover_s=0.3, ramp_s=0.7,
+                            amplitude_m=0.6, jitter_pos_m=0.0, seed=13))
+    t = np.arange(1.0, 30.0, 2e-3)
+    p, v, a = m.kinematics(t)
+    hs = np.linalg.norm(v[:, :2], axis=1)
+    assert np.sqrt(np.mean(hs**2)) == pytest.approx(speed, rel=0.1)  # rms = commanded
+    assert np.abs(p[:, :2]).max() <= 0.6 + 1e-9
+    w = np.linalg.norm(m.body_rates(t), axis=1)
+    # Aggressive but flyable: rates of a few rad/s, tilt below 50 degrees.
+    assert 0.5 * speed < w.max() < 4.0 * speed
+    up = m.rotation(t).apply([0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(up[:, 2])).max() < 50
+    thrust = (a - GRAVITY_WORLD_MPS2) / np.linalg.norm(a - GRAVITY_WORLD_MPS2, axis=1)[:, None]
+    assert np.abs(up - thrust).max() < 0.02  # body z along a - g (attitude jitter only)
+    other = Motion(MotionParams("aggressive", speed, 30.0, seed=14)).kinematics(t)[0]
+    assert np.abs(other - p).max() > 0.1  # the seed shapes the path
