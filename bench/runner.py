@@ -347,8 +347,10 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
     if opts.progress:
         from tqdm import tqdm
 
+        from bench.progress import bar_kwargs
+
         names = ",".join(j.info.name for j in active)
-        frames = tqdm(frames, total=n_frames, leave=False, unit="fr",
+        frames = tqdm(frames, total=n_frames, leave=False, unit="fr", **bar_kwargs(),
                       desc=f"{log.name} [{names}] trial {trial}")
     clock = time.perf_counter_ns
     try:

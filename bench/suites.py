@@ -253,7 +253,11 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True) -> lis
         if todo and progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=len(todo), unit="log", desc=f"generating {name}", leave=True)
+            from bench.progress import Throttle, bar_kwargs
+
+            bar = tqdm(total=len(todo), unit="log", desc=f"generating {name}", leave=True,
+                       **bar_kwargs())
+            throttle = Throttle()  # one line per frame would flood a captured log
         for spec in specs:
             path = folder / spec.name
             if spec in todo:
@@ -262,7 +266,8 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True) -> lis
 
                     def tick(done: int, total: int, _b=bar, _n=spec.name) -> None:
                         _b.set_postfix_str(f"{_n} {done}/{total}", refresh=False)
-                        _b.refresh()
+                        if throttle.ready():
+                            _b.refresh()
 
                 generate_log(spec, path, progress=tick if bar is not None else None)
                 if bar is not None:

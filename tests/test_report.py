@@ -414,8 +414,11 @@ def test_pareto_front() -> None:
 def test_print_summary_prints_the_trajectory_tables(fake_run: Path, capsys) -> None:
     print_summary(fake_run)
     out = capsys.readouterr().out
-    assert out.count("| Method | RMSE (m) | Comp. Time (ms) | Freq. (Hz) |") == 4
-    assert "| SuperPoint | FAILED (a) | - | - |" in out
+    # the README's columns: position and velocity RMSE, time, rate; CLI names once
+    assert out.count("| Method | RMSE (m) | Vel. RMSE (m/s) | Comp. Time (ms) | Freq. (Hz) |") \
+        == 4
+    assert "| SuperPoint | FAILED (a) | - | - | - |" in out
+    assert "Methods: ORB = `orb_lk`, FPC = `fpc`, SuperPoint = `superpoint`, Ours = `ours`" in out
 
 
 def test_bench_report_cli(fake_run: Path, tmp_path: Path, capsys) -> None:

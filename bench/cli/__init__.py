@@ -24,6 +24,7 @@ COMMANDS = (
     "bench.cli.new_method_cmd",
     "bench.cli.check_cmd",
     "bench.cli.report_cmd",
+    "bench.cli.export_cmd",
     "bench.cli.perf_cmd",
     "bench.cli.import_cmd",
 )

@@ -117,7 +117,7 @@ def run(args) -> int:
     else:
         from bench.report import print_summary
 
-        print_summary(out)
+        print_summary(out, methods=[m.name for m in methods])
     return EXIT_SOME_FAILED if summary.failed else 0
 
 

@@ -349,7 +349,9 @@ def _write(src: Source, dst: str | Path, keep: np.ndarray, meta: dict[str, Any],
     meta = {**meta, "import": src.report.to_dict()}
     n_seen = 0
     with LogWriter(dst, calib=src.calib, meta=meta) as w:
-        bar = tqdm(total=int(keep.sum()), desc=f"import {src.name}", unit="frame",
+        from bench.progress import bar_kwargs
+
+        bar = tqdm(total=int(keep.sum()), desc=f"import {src.name}", unit="frame", **bar_kwargs(),
                    disable=None if progress else True, leave=False)
         for i, img in enumerate(src.images()):
             n_seen = i + 1

@@ -32,22 +32,37 @@ class ReportOutput:
     skipped: list[str] = field(default_factory=list)
 
 
-def print_summary(run_dir: str | Path, *, realtime: bool = False) -> None:
+def print_summary(run_dir: str | Path, *, realtime: bool = False,
+                  methods: Sequence[str] | None = None) -> None:
     """Print the per-trajectory tables (thesis Tables 7-9 format) of a run to stdout.
 
-    With ``realtime``, print the real-time replay tables instead.
+    With ``realtime``, print the real-time replay tables instead. With ``methods`` (the
+    methods of the run just made), only those are shown and the stored results of other
+    methods in the same folder are named, not mixed in. Display names are followed by a
+    line giving each one's CLI name.
     """
-    from bench.report.data import load_run
+    from bench.report.data import load_run, method_label
     from bench.report.markdown import tables_markdown
     from bench.report.tables import trajectory_tables
     from bench.report.tables_extra import realtime_tables
 
     run = load_run(run_dir)
-    tables = realtime_tables(run) if realtime else trajectory_tables(run)
+    others: list[str] = []
+    if methods is not None:
+        keep = run.df["method"].isin(list(methods))
+        others = run.methods(run.df[~keep])
+        run.df = run.df[keep]
+    tables = [] if run.df.empty else (
+        realtime_tables(run) if realtime else trajectory_tables(run, velocity=True))
     if not tables:
         print(f"(no {'real-time' if realtime else 'accuracy'} results in {run_dir})")
-        return
-    print(tables_markdown(tables))
+    else:
+        print(tables_markdown(tables))
+        shown = run.methods()
+        print("Methods: " + ", ".join(f"{method_label(m)} = `{m}`" for m in shown))
+    if others:
+        print(f"Not shown: stored results of {', '.join(others)} from earlier runs in "
+              f"{run_dir} (`bench report {run_dir}` shows every stored result).")
 
 
 def write_report(run_dir: str | Path, out_dir: str | Path | None = None, *,

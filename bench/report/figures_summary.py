@@ -200,8 +200,13 @@ def fig_pareto(run: RunData, out_dir: Path) -> list[Path]:
             ax.scatter(means.loc[m, "time_mean_ms"], means.loc[m, pos], s=80, color=c,
                        edgecolors="black", zorder=3, label=f"{method_label(m)} (mean)")
         front = pareto_front(means["time_mean_ms"].to_numpy(float), means[pos].to_numpy(float))
-        ax.plot(means["time_mean_ms"].to_numpy()[front], means[pos].to_numpy()[front],
-                color="gray", lw=1.0, ls="-", zorder=2, label="Pareto front")
+        fx, fy = means["time_mean_ms"].to_numpy()[front], means[pos].to_numpy()[front]
+        # One method dominating is a front of one point: draw it as a point, not a line
+        # that is not there (the legend entry must match what is drawn).
+        ax.plot(fx, fy, color="gray", lw=1.0, ls="-" if len(fx) > 1 else "none",
+                marker="o" if len(fx) == 1 else None, ms=14, mfc="none", zorder=2,
+                label="Pareto front" if len(fx) > 1 else
+                f"Pareto front: {method_label(means.index[front][0])} dominates")
         ax.axvline(1000.0 / MIN_HZ, color="black", ls=":", lw=1.2,
                    label=f"{MIN_HZ:.0f} Hz ({1000.0 / MIN_HZ:.1f} ms)")
         log_axis(ax, "x")

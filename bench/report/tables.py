@@ -142,12 +142,15 @@ def _log_condition(run: RunData, log: str) -> str:
     return ", ".join(parts)
 
 
-def trajectory_tables(run: RunData, *, extended: bool = False) -> list[Table]:
+def trajectory_tables(run: RunData, *, extended: bool = False,
+                      velocity: bool = False) -> list[Table]:
     """Thesis Tables 7-9 (and the spiral), one per nominal log of each trajectory.
 
-    Columns ``Method | RMSE (m) | Comp. Time (ms) | Freq. (Hz)``; ``extended`` adds
-    velocity RMSE, median and p95 per-frame time and EKF time.
+    Columns ``Method | RMSE (m) | Comp. Time (ms) | Freq. (Hz)``; ``velocity`` adds the
+    fused velocity RMSE (as the README's table has it); ``extended`` adds velocity RMSE,
+    measurement velocity RMSE, median and p95 per-frame time and EKF time.
     """
+    velocity = velocity and not extended
     pos = run.first_key(POS_KEYS) or (POS_KEYS[-1][0], POS_KEYS[-1][1])
     vel = run.first_key(VEL_KEYS) or (VEL_KEYS[0][0], VEL_KEYS[0][1])
     meas = run.column(("meas_vel_rmse_mps",))
@@ -158,7 +161,7 @@ def trajectory_tables(run: RunData, *, extended: bool = False) -> list[Table]:
         for log in logs:
             d = run.accuracy[run.accuracy["log"] == log]
             notes = Notes()
-            header = ["Method", "RMSE (m)"]
+            header = ["Method", "RMSE (m)"] + (["Vel. RMSE (m/s)"] if velocity else [])
             if extended:
                 header += ["Vel. RMSE (m/s)", "Meas. Vel. RMSE (m/s)"]
             header += ["Comp. Time (ms)", "Freq. (Hz)"]
@@ -168,6 +171,8 @@ def trajectory_tables(run: RunData, *, extended: bool = False) -> list[Table]:
             for m in run.methods(d):
                 g = Group.of(d[d["method"] == m])
                 row = [method_label(m), g.cell(pos[0], notes, 3)]
+                if velocity:
+                    row.append(g.cell(vel[0], notes, 3))
                 if extended:
                     row += [g.cell(vel[0], notes, 3), g.cell(meas, notes, 3)]
                 row += [g.cell("time_mean_ms", notes, 2), g.cell("time_mean_ms", notes, 1, hz=True)]
@@ -178,6 +183,8 @@ def trajectory_tables(run: RunData, *, extended: bool = False) -> list[Table]:
             name = f"trajectory_{traj}" + (f"_{log}" if len(logs) > 1 else "")
             title = (f"Trajectory {num} ({label})" if num < 99 else f"Trajectory {label}")
             caption = [f"{_log_condition(run, log)}.", _align_caption(run, pos[1])]
+            if velocity:
+                caption.append(f"Vel. RMSE (m/s): {vel[1]} of the fused (EKF) estimate.")
             if extended:
                 caption.append(f"Vel. RMSE (m/s): {vel[1]} of the fused (EKF) estimate; Meas. "
                                "Vel. RMSE: the camera measurement alone, chained to the world "
