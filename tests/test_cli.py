@@ -162,3 +162,11 @@ def test_readme_test_command_is_what_ci_runs() -> None:
     assert "bench run --methods all" in install and "torch==2.13.0" in install
     ci = (ROOT / ".ci" / "run").read_text()
     assert test_cmd in ci.splitlines()
+
+
+def test_ci_runs_the_slow_tier() -> None:
+    """addopts deselects the slow tests; CI must select them in a command of its own."""
+    assert "-m 'not slow'" in (ROOT / "pyproject.toml").read_text()
+    ci = [ln for ln in (ROOT / ".ci" / "run").read_text().splitlines()
+          if ln.strip() and not ln.lstrip().startswith("#")]
+    assert any("-m pytest" in ln and "-m slow" in ln for ln in ci), ci

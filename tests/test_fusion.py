@@ -328,22 +328,14 @@ def test_backend_uses_sigma_px_and_rejects_bad_input(tmp_path):
 def test_default_suite_groundtruth_velocity_plus_noise():
     """The fusion alone on default-suite logs: ``pytest -m slow -s`` prints the figures.
 
-    Uses the generated suite, or (when the generator changed since) whatever complete
-    default-suite logs are cached: the fusion check needs a realistic log, not the
-    current generator's exact output. Skipped when none exists.
+    Generates the default suite where it is missing or stale (about a minute, cached), so
+    the check always runs: CI runs it on a fresh machine (``.ci/run``).
     """
     from bench.backend import groundtruth_measurements
-    from bench.errors import DatasetError
-    from bench.suites import suite_folder, suite_logs
+    from bench.suites import suite_logs
 
-    try:
-        paths = suite_logs("default", generate=False)
-    except DatasetError as exc:
-        folder = suite_folder("default")
-        paths = sorted(p for p in folder.iterdir() if (p / "meta.json").is_file()) \
-            if folder.is_dir() else []
-        if not paths:
-            pytest.skip(str(exc))
+    paths = suite_logs("default", generate=True, progress=False)
+    assert len(paths) == 4
     for path in paths:
         log = open_log(path)
         for seed in range(3):

@@ -336,7 +336,8 @@ def test_all_figures_on_a_full_run(tmp_path: Path) -> None:
                             image_log=log, trajs=("line1d", "spiral"))
     paths, skipped = all_figures(load_run(run_dir), tmp_path / "fig")
     names = {p.stem for p in paths if p.suffix == ".png"}
-    assert skipped == []
+    # the fake run has one camera rate and no per-stage timing: only those two are skipped
+    assert sorted(s.split(":")[0] for s in skipped) == ["per-stage timing", "rate"], skipped
     for stem in ("position_spiral_05_normal", "velocity_line1d_05_normal",
                  "spiral3d_spiral_05_normal", "spiral_top_spiral_05_normal", "lighting",
                  "speed", "features_frame_ours_spiral_05_normal",
