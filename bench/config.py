@@ -32,7 +32,8 @@ def parse_set(items: Iterable[str]) -> Overrides:
         try:
             value = yaml.safe_load(raw) if raw.strip() else ""
         except yaml.YAMLError as exc:
-            raise ParameterError(f"--set {item!r}: cannot parse value ({exc})") from exc
+            raise ParameterError(f"--set {item!r}: cannot parse value ({_one_line(exc)})"
+                                 ) from exc
         out.setdefault(section, {})[param] = value
     return out
 
@@ -45,11 +46,16 @@ def load_file(path: str | Path) -> Overrides:
     try:
         data = json.loads(p.read_text()) if p.suffix == ".json" else yaml.safe_load(p.read_text())
     except (ValueError, yaml.YAMLError) as exc:
-        raise ParameterError(f"{p}: cannot parse config ({exc})") from exc
+        raise ParameterError(f"{p}: cannot parse config ({_one_line(exc)})") from exc
     data = data or {}
     if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
         raise ParameterError(f"{p}: config must map section names to key: value mappings")
     return {str(k): dict(v) for k, v in data.items()}
+
+
+def _one_line(exc: BaseException) -> str:
+    """A parser's message on one line (YAML's span several)."""
+    return " ".join(str(exc).split())
 
 
 def merge(*layers: Overrides) -> Overrides:

@@ -318,7 +318,10 @@ class FlightLog:
         p = self.path / "frames.csv"
         if not p.is_file():
             raise LogError(f"{p}: missing file")
-        lines = p.read_text().splitlines()
+        try:
+            lines = p.read_text().splitlines()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise LogError(f"{p}: unreadable ({exc})") from exc
         if not lines or lines[0].strip() != ",".join(FRAME_COLUMNS):
             raise LogError(f"{p}: header must be {','.join(FRAME_COLUMNS)!r}")
         t, files = [], []
