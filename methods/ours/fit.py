@@ -42,13 +42,15 @@ from methods.ours.train import (
 )
 
 #: Augmentation (kornia, on the fly, training only), on raw patches scaled to [0, 1]:
-#: photometric changes the deployed normalisation does not undo (gamma, noise, blur,
-#: clipped brightness / contrast) and small geometric jitter (the keypoint is rounded to
-#: the pixel; LK is indifferent to the patch's orientation, the motion direction is
-#: unknown), so the network cannot memorise a scene's exact grey levels or layout.
-AUGMENT = {"gamma": (0.7, 1.4), "brightness": 0.1, "contrast": 0.2, "noise_std": 0.01,
-           "blur_sigma": (0.1, 0.8), "degrees": 10.0, "translate_px": 1.0,
-           "scale": (0.95, 1.05), "rot90_flip": True}
+#: photometric changes (gamma, clipped brightness / contrast, a little noise and blur)
+#: and small geometric jitter (the keypoint is rounded to the pixel; LK does not care
+#: about the patch's orientation and the motion direction is unknown), so the network
+#: cannot memorise a scene's exact grey levels or layout. Noise and blur stay small
+#: (1 grey level, sigma <= 0.5 px): more would change the patch's signal-to-noise ratio
+#: and texture scale, which is what decides its label.
+AUGMENT = {"gamma": (0.7, 1.4), "brightness": 0.1, "contrast": 0.2, "noise_std": 0.004,
+           "noise_p": 0.3, "blur_sigma": (0.1, 0.5), "blur_p": 0.2, "degrees": 10.0,
+           "translate_px": 1.0, "scale": (0.95, 1.05), "rot90_flip": True}
 
 
 def build_augment(size: int = 32) -> nn.Module:
@@ -61,8 +63,8 @@ def build_augment(size: int = 32) -> nn.Module:
                        scale=a["scale"], padding_mode="reflection", p=0.5),
         kaug.ColorJiggle(brightness=a["brightness"], contrast=a["contrast"], p=0.5),
         kaug.RandomGamma(gamma=a["gamma"], p=0.5),
-        kaug.RandomGaussianBlur((3, 3), a["blur_sigma"], p=0.3),
-        kaug.RandomGaussianNoise(std=a["noise_std"], p=0.5),
+        kaug.RandomGaussianBlur((3, 3), a["blur_sigma"], p=a["blur_p"]),
+        kaug.RandomGaussianNoise(std=a["noise_std"], p=a["noise_p"]),
     )
 
 
@@ -241,6 +243,14 @@ def auc_table(rows: list[dict[str, Any]]) -> dict[str, Any]:
                                                  "phenomena": list(r["sd"].src.phenomena),
                                                  **block([part(r)])}
     out["all"] = block([part(r) for r in rows])
+    # Pooled AUC also ranks scenes (and, across folds, models) against each other; the
+    # mean of per-sequence AUCs is the within-scene figure pruning depends on.
+    ps = list(out["per_sequence"].values())
+    out["mean_per_sequence"] = {"candidates": int(sum(d["candidates"] for d in ps)),
+                                "survival_rate": float(np.mean([d["survival_rate"] for d in ps])),
+                                "frames": int(sum(d["frames"] for d in ps)),
+                                **{k: float(np.nanmean([d[k] for d in ps])) for k in ps[0]
+                                   if k.startswith(("auc_", "frame_auc_"))}} if ps else {}
     phen = sorted({p for r in rows for p in (r["sd"].src.phenomena or ("none",))})
     for p in phen:
         sel = [part(r) for r in rows if p in (r["sd"].src.phenomena or ("none",))]
@@ -278,8 +288,8 @@ def _cv(seqs: list[SeqData], args: argparse.Namespace, out: Path) -> dict[str, A
     for k, test in enumerate(folds):
         rest = [s for s in scenes if s not in test]
         tr_sc, va_sc = split_val(rest, args.val_frac, args.seed + k)
-        xt, yt = gather(seqs, tr_sc, args.per_log, args.seed)
-        xv, yv = gather(seqs, va_sc, args.per_log, args.seed)
+        xt, yt = gather(seqs, tr_sc, args.per_log, args.seed, args.balance)
+        xv, yv = gather(seqs, va_sc, args.per_log, args.seed, args.balance)
         print(f"fold {k + 1}/{len(folds)}: test {test}, val {va_sc}, {len(yt)} train / "
               f"{len(yv)} val samples", flush=True)
         model, hist, best = train_model(xt, yt, xv, yv, args,
@@ -306,8 +316,8 @@ def run(seqs: list[SeqData], stats: dict[str, Any], args: argparse.Namespace) ->
     cv = _cv(seqs, args, out) if args.folds else None
     scenes = sorted({sd.src.scene for sd in seqs})
     tr_sc, va_sc = split_val(scenes, args.val_frac, args.seed)
-    xt, yt = gather(seqs, tr_sc, args.per_log, args.seed)
-    xv, yv = gather(seqs, va_sc, args.per_log, args.seed)
+    xt, yt = gather(seqs, tr_sc, args.per_log, args.seed, args.balance)
+    xv, yv = gather(seqs, va_sc, args.per_log, args.seed, args.balance)
     print(f"final model: val {va_sc}, {len(yt)} train / {len(yv)} val samples", flush=True)
     model, hist, best = train_model(xt, yt, xv, yv, args, out.with_suffix(".ckpt"), "final")
     val_tab = auc_table(score_heldout(model, [sd for sd in seqs if sd.src.scene in va_sc],
@@ -321,6 +331,7 @@ def run(seqs: list[SeqData], stats: dict[str, Any], args: argparse.Namespace) ->
                      "max_epochs": args.epochs, "patience": args.patience,
                      "best_epoch": best, "seed": args.seed, "loss": "binary cross-entropy",
                      "per_log": args.per_log, "max_windows": args.max_windows,
+                     "balance": args.balance,
                      "augment": None if args.no_augment else AUGMENT,
                      "threads": args.threads},
         "data": {"sources": [{"name": sd.src.name, "kind": sd.src.kind, "scene": sd.src.scene,
@@ -343,8 +354,10 @@ def run(seqs: list[SeqData], stats: dict[str, Any], args: argparse.Namespace) ->
         f.unlink(missing_ok=True)
     if cv:
         a = cv["heldout"]["all"]
-        print(f"held-out (grouped {args.folds}-fold by scene): AUC {a['auc_cnn']:.3f}, per "
-              f"frame {a['frame_auc_cnn']:.3f}", flush=True)
+        m = cv["heldout"]["mean_per_sequence"]
+        print(f"held-out (grouped {args.folds}-fold by scene): AUC mean per sequence "
+              f"{m['auc_cnn']:.3f} (pooled {a['auc_cnn']:.3f}), per frame "
+              f"{m['frame_auc_cnn']:.3f}; min-eig {m['auc_min_eig']:.3f}", flush=True)
     print(f"wrote {out} (+ .onnx, .json); best epoch {best}", flush=True)
     return 0
 
@@ -364,3 +377,93 @@ def _json(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         return o.tolist()
     return str(o)
+
+
+# ------------------------------------------------------------------------------ tables
+def markdown_tables(meta: dict[str, Any]) -> str:
+    """The model card's tables from a weights ``.json`` (so no figure is typed by hand)."""
+    def f3(v: Any) -> str:
+        return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) \
+            else f"{v:.3f}"
+
+    lines = ["### Labels per sequence", "",
+             "| sequence | phenomena | speed (m/s) | rate (Hz) | candidates | survival | "
+             "LK lost | drift | censored | survival, lowest-texture 20% | survival, box edge |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in meta["data"]["labels"]["per_sequence"]:
+        lines.append(f"| {r['name']} | {', '.join(r['phenomena']) or '-'} | {r['speed_mps']:g} "
+                     f"| {r['rate_hz']:g} | {r['candidates']} | {f3(r['survival_rate'])} | "
+                     f"{r['fail_lk_lost']} | {r['fail_drift']} | {r['censored']} | "
+                     f"{f3(r['survival_low_texture'])} | {f3(r['survival_box_edge'])} |")
+    lines += ["", "### Labels per phenomenon (pooled over the sequences that have it)", "",
+              "| phenomenon | sequences | candidates | survival |", "|---|---|---|---|"]
+    for p, d in meta["data"]["labels"]["per_phenomenon"].items():
+        lines.append(f"| {p} | {d['sequences']} | {d['candidates']} | "
+                     f"{f3(d['survival_rate'])} |")
+    cv = meta.get("cv")
+    if cv:
+        head = ("| {key} | n | survival | **AUC CNN** | AUC min-eig | AUC ORB resp. | "
+                "**frame AUC CNN** | frame AUC min-eig | frames |")
+        sep = "|---|---|---|---|---|---|---|---|---|"
+
+        def row(name: str, d: dict[str, Any]) -> str:
+            return (f"| {name} | {d['candidates']} | {f3(d['survival_rate'])} | "
+                    f"**{f3(d['auc_cnn'])}** | {f3(d['auc_min_eig'])} | "
+                    f"{f3(d['auc_orb_response'])} | **{f3(d['frame_auc_cnn'])}** | "
+                    f"{f3(d['frame_auc_min_eig'])} | {d['frames']} |")
+
+        h = cv["heldout"]
+        lines += ["", "### Held-out AUC (grouped K-fold by scene: each scene scored by a "
+                  "model that never saw it)", "", head.format(key="held-out sequence"), sep]
+        lines += [row(k, d) for k, d in h["per_sequence"].items()]
+        lines.append(row("**mean over held-out sequences**", h["mean_per_sequence"]))
+        lines.append(row("all held-out, pooled", h["all"]))
+        for title, key in (("phenomenon", "per_phenomenon"), ("speed", "per_speed"),
+                           ("failure cause (its failures vs all survivors of the same "
+                            "sequences)", "per_cause")):
+            lines += ["", f"### Held-out AUC per {title}", "", head.format(key=title.split()[0]),
+                      sep]
+            lines += [row(k, d) for k, d in h[key].items()]
+        lines += ["", "### Folds", "", "| fold | held-out scenes | early-stopping scenes | "
+                  "train samples | best epoch | held-out AUC | frame AUC |",
+                  "|---|---|---|---|---|---|---|"]
+        for i, fd in enumerate(cv["folds"]):
+            lines.append(f"| {i + 1} | {', '.join(fd['test_scenes'])} | "
+                         f"{', '.join(fd['val_scenes'])} | {fd['train_samples']} | "
+                         f"{fd['best_epoch']} | {f3(fd['test']['auc_cnn'])} | "
+                         f"{f3(fd['test']['frame_auc_cnn'])} |")
+    fin = meta["final"]
+    lines += ["", "### Shipped model (all scenes but the early-stopping ones)", "",
+              "| epoch | train loss | val loss | val AUC |", "|---|---|---|---|"]
+    for e in fin["history"]:
+        mark = " (best)" if e["epoch"] == meta["schedule"]["best_epoch"] else ""
+        lines.append(f"| {e['epoch']}{mark} | {e['train_loss']:.4f} | {e['val_loss']:.4f} | "
+                     f"{f3(e['val_auc'])} |")
+    v = fin["val_early_stopping_set"]
+    lines += ["", f"Early-stopping scenes ({', '.join(fin['val_scenes'])}; not independent: "
+              f"they chose the epoch): AUC {f3(v['auc_cnn'])}, frame AUC "
+              f"{f3(v['frame_auc_cnn'])}. Train samples {fin['train_samples']}, "
+              f"validation samples {fin['val_samples']}, training time "
+              f"{meta['train_time_s']:.0f} s, labels {meta['data']['label_time_s']:.0f} s.",
+              "", f"Command: `{meta['command'].strip()}`"]
+    return "\n".join(lines) + "\n"
+
+
+BEGIN, END = "<!-- tables from the weights json: begin -->", "<!-- tables: end -->"
+
+
+def update_card(card: Path, meta: dict[str, Any]) -> None:
+    """Replace the text between :data:`BEGIN` and :data:`END` of ``card`` by the tables."""
+    text = card.read_text()
+    i, j = text.index(BEGIN) + len(BEGIN), text.index(END)
+    card.write_text(text[:i] + "\n" + markdown_tables(meta) + text[j:])
+
+
+if __name__ == "__main__":  # python -m methods.ours.fit weights/ours_v2.json [MODEL_CARD.md]
+    import sys
+
+    meta_ = json.loads(Path(sys.argv[1]).read_text())
+    if len(sys.argv) > 2:
+        update_card(Path(sys.argv[2]), meta_)
+    else:
+        print(markdown_tables(meta_), end="")

@@ -283,19 +283,38 @@ def split_val(scenes: list[str], frac: float, seed: int) -> tuple[list[str], lis
     return sorted(order[n_val:]), sorted(order[:n_val])
 
 
-def gather(seqs: list[SeqData], scenes: list[str], per_log: int,
-           seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Balanced ``(patches (N, 32, 32) uint8, labels (N,) uint8)`` of these scenes."""
+def gather(seqs: list[SeqData], scenes: list[str], per_log: int, seed: int,
+           balance: str = "pooled") -> tuple[np.ndarray, np.ndarray]:
+    """Balanced ``(patches (N, 32, 32) uint8, labels (N,) uint8)`` of these scenes.
+
+    ``balance="sequence"``: equal survivors and failures within each sequence (at most
+    ``per_log`` each). ``"pooled"``: at most ``2 * per_log`` candidates drawn uniformly
+    per sequence (every scene weighs the same, its failure causes keep their natural
+    mix), then the majority class is subsampled to balance the pool.
+    """
     rng = np.random.default_rng(seed)
     xs, ys = [], []
     for sd in seqs:
         if sd.src.scene in scenes:
-            idx = balanced(sd, per_log, rng)
+            if balance == "sequence":
+                idx = balanced(sd, per_log, rng)
+            else:
+                n = min(len(sd.labels), 2 * per_log)
+                idx = np.sort(rng.choice(len(sd.labels), n, replace=False))
             xs.append(sd.tracks.patches[idx])
             ys.append(sd.labels[idx])
     if not xs or not sum(len(y) for y in ys):
         raise DatasetError(f"scenes {scenes}: no sequence with both survivors and failures")
-    return np.concatenate(xs), np.concatenate(ys)
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    if balance != "sequence":
+        pos, neg = np.flatnonzero(y == 1), np.flatnonzero(y == 0)
+        n = min(len(pos), len(neg))
+        if n == 0:
+            raise DatasetError(f"scenes {scenes}: no survivors or no failures")
+        keep = np.sort(np.concatenate([rng.choice(pos, n, replace=False),
+                                       rng.choice(neg, n, replace=False)]))
+        x, y = x[keep], y[keep]
+    return x, y
 
 
 def eval_subset(sd: SeqData, max_frames: int) -> np.ndarray:
@@ -320,8 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--folds", type=int, default=3,
                    help="grouped (by scene) cross-validation folds for the held-out report; "
                         "0 = none")
-    p.add_argument("--epochs", type=int, default=15, help="maximum epochs per training")
-    p.add_argument("--patience", type=int, default=3,
+    p.add_argument("--epochs", type=int, default=10, help="maximum epochs per training")
+    p.add_argument("--patience", type=int, default=2,
                    help="stop after this many epochs without a lower validation loss")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -330,8 +349,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fraction of the training scenes held out for early stopping")
     p.add_argument("--max-windows", type=int, default=40,
                    help="label windows (of L+1 frames) per sequence, evenly spaced")
-    p.add_argument("--per-log", type=int, default=1000,
+    p.add_argument("--per-log", type=int, default=600,
                    help="at most this many survivors and as many failures per sequence")
+    p.add_argument("--balance", choices=("pooled", "sequence"), default="pooled",
+                   help="class balance over the pooled scenes (each capped) or within "
+                        "each sequence")
     p.add_argument("--eval-frames", type=int, default=12,
                    help="whole frames per held-out sequence scored for the AUCs")
     p.add_argument("--no-augment", action="store_true", help="train without augmentation")
