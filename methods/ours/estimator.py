@@ -29,7 +29,7 @@ from bench.tracking import (
 from methods.ours.patches import extract_patches
 from methods.ours.threshold import AdaptiveThreshold
 
-SHIPPED_WEIGHTS = Path(__file__).parent / "weights" / "ours_v1.pt"
+SHIPPED_WEIGHTS = Path(__file__).parent / "weights" / "ours_v2.pt"
 
 
 class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):

@@ -349,8 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fraction of the training scenes held out for early stopping")
     p.add_argument("--max-windows", type=int, default=40,
                    help="label windows (of L+1 frames) per sequence, evenly spaced")
-    p.add_argument("--per-log", type=int, default=600,
-                   help="at most this many survivors and as many failures per sequence")
+    p.add_argument("--per-log", type=int, default=1200,
+                   help="per sequence: at most 2x this many candidates (pooled balance) "
+                        "or this many survivors and failures each (--balance sequence)")
     p.add_argument("--balance", choices=("pooled", "sequence"), default="pooled",
                    help="class balance over the pooled scenes (each capped) or within "
                         "each sequence")
