@@ -346,9 +346,17 @@ def _write(src: Source, dst: str | Path, keep: np.ndarray, meta: dict[str, Any],
     from bench.logio import LogWriter
 
     t = np.asarray(src.frame_t_ns, np.int64)
+    calib = src.calib
+    if len(rng.t_ns) == 0 and calib.range.model != "none":
+        # No range readings: the log must say it has no range sensor, else it is refused
+        # at open (an empty range.csv of a declared sensor is a broken log).
+        from dataclasses import replace
+
+        calib = replace(calib, range=replace(calib.range, model="none"))
+        src.report.note("no range readings: calib.json range.model = none")
     meta = {**meta, "import": src.report.to_dict()}
     n_seen = 0
-    with LogWriter(dst, calib=src.calib, meta=meta) as w:
+    with LogWriter(dst, calib=calib, meta=meta) as w:
         from bench.progress import bar_kwargs
 
         bar = tqdm(total=int(keep.sum()), desc=f"import {src.name}", unit="frame", **bar_kwargs(),
