@@ -24,7 +24,7 @@ from bench.errors import BenchError
 PATCH_SIZE = 32
 N_PARAMS = 136_001  # thesis 3.6
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "ours_v1.pt"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "ours_v2.pt"  # = the estimator's shipped weights
 
 
 class ModelError(BenchError):
