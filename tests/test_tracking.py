@@ -197,6 +197,12 @@ def test_threshold_tuning_reports_whether_tau_moves(tmp_path: Path) -> None:
     assert len(res["grid"]) == 2 and res["best"] in res["grid"]
     for r in res["grid"]:
         assert 0.0 <= r["tau_at_bound_frac"] <= 1.0 and r["kept_mean"] > 0
+    doc = tmp_path / "doc.md"
+    doc.write_text("<!-- bench:results tau-tuning -->\nSTALE\n"
+                   "<!-- bench:results-end tau-tuning -->\n")
+    assert tune_main(["--json", str(out), "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    assert "STALE" not in text and text.count("\n| 0.65 |") + text.count("| **0.65** |") == 2
 
 
 def test_rate_figure_and_rate_table_from_logs_at_two_rates(tmp_path: Path) -> None:

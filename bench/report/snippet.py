@@ -77,19 +77,29 @@ def summary_markdown(run: RunData, run_arg: str) -> str:
 _BLOCK = r"(<!-- bench:results {name} -->\n)(.*?)(<!-- bench:results-end {name} -->)"
 
 
+def replace_block(doc: str | Path, name: str, body: str) -> None:
+    """Replace the text of block ``name`` of ``doc`` with ``body``.
+
+    Raises:
+        BenchError: ``doc`` has no such block (add the two marker lines first).
+    """
+    doc = Path(doc)
+    text = doc.read_text()
+    pat = re.compile(_BLOCK.format(name=re.escape(name)), re.S)
+    if not pat.search(text):
+        raise BenchError(f"{doc}: no block '<!-- bench:results {name} -->' ... "
+                         f"'<!-- bench:results-end {name} -->'")
+    body = body if body.endswith("\n") else body + "\n"
+    doc.write_text(pat.sub(lambda mt: mt.group(1) + body + mt.group(3), text, count=1))
+
+
 def write_snippet(run_dir: str | Path, doc: str | Path, name: str | None = None) -> str:
     """Replace block ``name`` of ``doc`` with the summary of ``run_dir``; returns the block.
 
     Raises:
         BenchError: ``doc`` has no such block (add the two marker lines first).
     """
-    run_dir, doc = Path(run_dir), Path(doc)
-    name = name or run_dir.name
-    text = doc.read_text()
-    pat = re.compile(_BLOCK.format(name=re.escape(name)), re.S)
-    if not pat.search(text):
-        raise BenchError(f"{doc}: no block '<!-- bench:results {name} -->' ... "
-                         f"'<!-- bench:results-end {name} -->'")
+    run_dir = Path(run_dir)
     body = summary_markdown(load_run(run_dir), str(run_dir)) + "\n"
-    doc.write_text(pat.sub(lambda mt: mt.group(1) + body + mt.group(3), text, count=1))
+    replace_block(doc, name or run_dir.name, body)
     return body
