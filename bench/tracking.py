@@ -61,7 +61,7 @@ ORB_KEYS = ("n_features", "fast_threshold", "scale_factor", "n_levels")
 
 #: The selection budget shared by ``ours`` (Algorithm 1's ``N_target``) and the controls
 #: (features kept per frame), so that they keep the same number of candidates.
-SELECTION_DEFAULTS: Mapping[str, Any] = {"n_keep": 100}
+SELECTION_DEFAULTS: Mapping[str, Any] = {"n_keep": 200}  # tuned on train: docs/ours.md
 
 
 def check_tracker_conf(c: Mapping[str, Any], owner: str) -> None:

@@ -83,6 +83,29 @@ def replay(records: list[FrameRecord | None], t_ns: np.ndarray, conf) -> list[Me
     return out
 
 
+#: Fused velocity RMSEs within this factor of the best are ties.
+TIE = 1.02
+
+
+def choose(rows: list[dict], max_at_bound: float) -> tuple[dict, str]:
+    """The default setting and the rule that chose it.
+
+    The lowest mean fused velocity RMSE among settings where tau moves (at a bound in at
+    most ``max_at_bound`` of frames); if none moves, among the ties of the lowest (within
+    :data:`TIE`) the one whose tau sits at a bound least.
+    """
+    moving = [r for r in rows if r["tau_at_bound_frac"] <= max_at_bound]
+    if moving:
+        return min(moving, key=lambda r: r["vel_rmse_mps"]), \
+            "lowest fused velocity RMSE among settings where tau moves"
+    best_v = min(r["vel_rmse_mps"] for r in rows)
+    ties = [r for r in rows if r["vel_rmse_mps"] <= TIE * best_v]
+    return min(ties, key=lambda r: r["tau_at_bound_frac"]), \
+        (f"no setting keeps tau off its bounds in {max_at_bound:.0%} of frames: among "
+         f"those within {TIE - 1:.0%} of the lowest fused velocity RMSE, the one whose tau "
+         "sits at a bound least")
+
+
 def tuning_markdown(json_path: Path) -> str:
     """The tuning grid of a ``--json`` file as a Markdown table (best setting in bold)."""
     import json
@@ -168,18 +191,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['meas_vel_rmse_mps']:.4f} m/s, fused {r['vel_rmse_mps']:.4f} m/s, mean kept "
               f"{r['kept_mean']:.0f}, tau at a bound {r['tau_at_bound_frac']:.0%} of frames, "
               f"tau sd {r['tau_std']:.3f}", flush=True)
-    moving = [r for r in rows if r["tau_at_bound_frac"] <= args.max_at_bound]
-    pool = moving or rows
-    best = min(pool, key=lambda r: r["vel_rmse_mps"])
-    print(f"best ({'among settings where tau moves' if moving else 'no setting moves tau'}; "
-          f"lowest mean fused vel_rmse_mps): tau0={best['tau0']} N_target={best['n_target']} "
+    best, rule = choose(rows, args.max_at_bound)
+    print(f"best ({rule}): tau0={best['tau0']} N_target={best['n_target']} "
           f"alpha={best['alpha']}")
     if args.json:
         import json
 
         args.json.write_text(json.dumps({"logs": [f.name for f, _ in data], "grid": rows,
-                                         "best": best, "max_at_bound": args.max_at_bound},
-                                        indent=1))
+                                         "best": best, "rule": rule,
+                                         "max_at_bound": args.max_at_bound}, indent=1))
     return 0
 
 
