@@ -19,6 +19,10 @@ for suite in "${SUITES[@]}"; do
         # The selection question only: ours, its baseline and the controls (24 logs).
         "$BENCH" run --methods orb_lk,ours,$CONTROLS --suite "$suite" --out "$out" \
             --no-progress --no-report || [ $? -eq 3 ]
+    elif [ "$suite" = hard ]; then
+        # No superpoint: at 30-120 Hz it alone would take most of the run on 2 cores.
+        "$BENCH" run --methods orb_lk,fpc,ours,$CONTROLS --suite "$suite" --out "$out" \
+            --no-progress --no-report || [ $? -eq 3 ]
     else
         "$BENCH" run --methods all --suite "$suite" --out "$out" --no-progress --no-report \
             || [ $? -eq 3 ]
@@ -31,4 +35,5 @@ for suite in "${SUITES[@]}"; do
     cp "$out"/results/*.json "reports/reference/$suite/results/"
     "$BENCH" report "reports/reference/$suite" --quiet --out "reports/reference/$suite/report"
     "$BENCH" report "reports/reference/$suite" --snippet README.md --quiet
+    "$BENCH" report "reports/reference/$suite" --snippet docs/ours.md --quiet
 done
