@@ -30,8 +30,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from bench.errors import ParameterError
-from bench.estimator import Measurement
+from bench.errors import BenchError, ParameterError
+from bench.estimator import Measurement, check_image
 
 #: ORB + LK parameters shared by every tracking method (orb_lk's train-suite sweep,
 #: docs/baselines.md). Include by reference: ``{**TRACKER_DEFAULTS, ...}``.
@@ -300,6 +300,15 @@ class TrackingEstimator:
 
     def build_tracker(self) -> CandidateTracker:
         check_tracker_conf(self.conf, self.name)
+        self._shape: tuple[int, int] | None = None
         return CandidateTracker(self.conf, detect=self.make_detector(),
                                 select=self.make_selector(),
                                 post_select=self.make_post_selector())
+
+    def process(self, frame: Any) -> Measurement:
+        """Track the previous frame's selection into ``frame``; select in it for the next."""
+        if getattr(self, "calib", None) is None:
+            raise BenchError(f"{self.name}: call reset(calib) before process()")
+        check_image(frame.image, self._shape, owner=self.name, index=frame.index)
+        self._shape = frame.image.shape
+        return self._tracker.step(frame.index, frame.t_ns, frame.image)

@@ -16,8 +16,8 @@ from collections.abc import Mapping
 from typing import Any, ClassVar
 
 from bench.calib import CameraCalib
-from bench.errors import BenchError, ParameterError
-from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
+from bench.errors import ParameterError
+from bench.estimator import VelocityEstimator
 from bench.selection import make_selector, oracle_post_selector
 from bench.tracking import SELECTION_DEFAULTS, TRACKER_DEFAULTS, TrackingEstimator
 
@@ -41,14 +41,6 @@ class _Control(TrackingEstimator, VelocityEstimator):
     def reset(self, calib: CameraCalib) -> None:
         super().reset(calib)
         self._tracker = self.build_tracker()  # selectors with state (seeds) start afresh
-        self._shape: tuple[int, int] | None = None
-
-    def process(self, frame: Frame) -> Measurement:
-        if self.calib is None:
-            raise BenchError(f"{self.name}: call reset(calib) before process()")
-        check_image(frame.image, self._shape, owner=self.name, index=frame.index)
-        self._shape = frame.image.shape
-        return self._tracker.step(frame.index, frame.t_ns, frame.image)
 
 
 class RandomSelect(_Control):

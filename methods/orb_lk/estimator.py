@@ -18,8 +18,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from bench.calib import CameraCalib
-from bench.errors import BenchError
-from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
+from bench.estimator import VelocityEstimator
 from bench.tracking import TRACKER_DEFAULTS, TrackingEstimator
 
 
@@ -44,13 +43,4 @@ class OrbLkEstimator(TrackingEstimator, VelocityEstimator):
 
     def reset(self, calib: CameraCalib) -> None:
         super().reset(calib)
-        self._tracker.reset()
-        self._shape: tuple[int, int] | None = None
-
-    def process(self, frame: Frame) -> Measurement:
-        """Track the previous frame's corners into ``frame``; detect corners for the next."""
-        if self.calib is None:
-            raise BenchError(f"{self.name}: call reset(calib) before process()")
-        check_image(frame.image, self._shape, owner=self.name, index=frame.index)
-        self._shape = frame.image.shape
-        return self._tracker.step(frame.index, frame.t_ns, frame.image)
+        self._tracker = self.build_tracker()

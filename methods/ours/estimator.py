@@ -17,8 +17,7 @@ from typing import Any
 import numpy as np
 
 from bench.calib import CameraCalib
-from bench.errors import BenchError
-from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
+from bench.estimator import Frame, Measurement, VelocityEstimator
 from bench.tracking import (
     SELECTION_DEFAULTS,
     TRACKER_DEFAULTS,
@@ -72,8 +71,8 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
         if not hasattr(self, "_scorer"):  # the network is loaded once per instance
             self._load_scorer()
         self._thr.reset()
-        self._tracker.reset()
-        self._shape: tuple[int, int] | None = None
+        self._tracker = self.build_tracker()
+        self._last_candidates = None
 
     def _load_scorer(self) -> None:
         # torch / the runtimes are imported here, not at module import (bench list stays fast).
@@ -109,12 +108,8 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
         return select
 
     def process(self, frame: Frame) -> Measurement:
-        if self.calib is None:
-            raise BenchError(f"{self.name}: call reset(calib) before process()")
-        check_image(frame.image, self._shape, owner=self.name, index=frame.index)
-        self._shape = frame.image.shape
         prev_cand = self._last_candidates
-        m = self._tracker.step(frame.index, frame.t_ns, frame.image)
+        m = super().process(frame)
         if self.conf["keep_candidates"] and prev_cand is not None:
             # every candidate of the previous frame (the ones m's features were chosen from)
             m.extras.update({"candidates_px": prev_cand.points_px,
