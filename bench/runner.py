@@ -388,19 +388,6 @@ def _exact_flow(log: FlightLog) -> Any:
     return ExactFlow.from_log(log) or False
 
 
-def _stage_summary(job: _Job) -> dict[str, float]:
-    """Median ms per stage (``stage_*_ms`` diagnostics) and of the rest of ``process``."""
-    ms = job.measurements[1:]  # the first frame has no pair
-    keys = sorted({k for m in ms for k in m.diagnostics if k.startswith("stage_")})
-    if not keys:
-        return {}
-    st = np.array([[float(m.diagnostics.get(k, 0.0)) for k in keys] for m in ms])
-    total = np.asarray(job.times_ns[1:len(ms) + 1], float) * 1e-6
-    out = {k[len("stage_"):-len("_ms")]: float(np.median(st[:, i])) for i, k in enumerate(keys)}
-    out["rest"] = float(np.median(np.clip(total - st.sum(axis=1), 0.0, None)))
-    return out
-
-
 def safe_identity(est: VelocityEstimator | None) -> dict[str, Any]:
     """``est.identity()``, or the error it raised (a broken plug-in must not stop the run)."""
     if est is None:
@@ -428,7 +415,9 @@ def _evaluate(job: _Job, log: FlightLog, fconf: Mapping[str, Any],
     timing = _timing_summary(times)
     n = max(len(job.measurements), 1)
     timing["ekf_ms_per_frame"] = backend.ekf_time_s * 1e3 / n
-    stages = _stage_summary(job)
+    from bench.tracking import stage_summary
+
+    stages = stage_summary(job.measurements, job.times_ns)
     if stages:
         timing["stages_ms"] = stages
     result = {"metrics": {k: _num(v) for k, v in metrics.items()}, "timing": timing,

@@ -67,6 +67,8 @@ def make_selector(kind: str, n_keep: int, *, seed: int = 0, cell_px: int = 40,
         n = len(cand)
         if n <= n_keep:
             return np.arange(n), {}
+        if kind in ("response", "grid") and cand.response is None:
+            raise BenchError(f"selector {kind} needs detector responses (with_response=True)")
         if kind == "random":
             return np.sort(rng.choice(n, n_keep, replace=False)), {}
         if kind == "response":

@@ -23,7 +23,7 @@ e.g. ``patches`` and ``score``); the runner summarises them per result.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -107,12 +107,13 @@ class Candidates:
 
     Attributes:
         points_px: ``(N, 2)`` float32 ``(u, v)``, level-0 pixels.
-        response: ``(N,)`` float32 detector response (ORB: Harris score), higher = stronger.
+        response: ``(N,)`` float32 detector response (ORB: Harris score), higher = stronger;
+            None where nothing needs it (reading it costs a Python pass over keypoints).
         scores: ``(N,)`` float32 per-candidate scores of a selector (e.g. a CNN), or None.
     """
 
     points_px: np.ndarray
-    response: np.ndarray
+    response: np.ndarray | None
     scores: np.ndarray | None = None
 
     def __len__(self) -> int:
@@ -123,17 +124,20 @@ class Candidates:
         return cls(np.zeros((0, 2), np.float32), np.zeros(0, np.float32))
 
     def subset(self, idx: np.ndarray) -> Candidates:
-        return Candidates(self.points_px[idx], self.response[idx],
+        return Candidates(self.points_px[idx],
+                          None if self.response is None else self.response[idx],
                           None if self.scores is None else self.scores[idx])
 
 
-def detect_orb(orb: cv2.ORB, image: np.ndarray, mask: np.ndarray | None = None) -> Candidates:
-    """ORB keypoints of a ``(H, W)`` uint8 image with their responses."""
+def detect_orb(orb: cv2.ORB, image: np.ndarray, mask: np.ndarray | None = None, *,
+               with_response: bool = True) -> Candidates:
+    """ORB keypoints of a ``(H, W)`` uint8 image, with their responses if asked."""
     kps = orb.detect(image, mask)
     if not kps:
         return Candidates.empty()
     pts = cv2.KeyPoint_convert(kps).reshape(-1, 2)
-    resp = np.fromiter((k.response for k in kps), np.float32, len(kps))
+    resp = np.fromiter((k.response for k in kps), np.float32, len(kps)) \
+        if with_response else None
     return Candidates(np.ascontiguousarray(pts, np.float32), resp)
 
 
@@ -220,15 +224,17 @@ class CandidateTracker:
         detect: candidate detector; ORB from ``conf`` when None.
         select: selector; all candidates when None.
         post_select: optional selection after tracking (oracle control).
+        with_response: the default detector reads ORB responses (for selectors using them).
     """
 
     def __init__(self, conf: Mapping[str, Any], *, detect: Detector | None = None,
-                 select: Selector | None = None, post_select: PostSelector | None = None
-                 ) -> None:
+                 select: Selector | None = None, post_select: PostSelector | None = None,
+                 with_response: bool = False) -> None:
         self.conf = conf
         if detect is None:
             orb = orb_detector(conf)
-            detect = lambda image: detect_orb(orb, image)  # noqa: E731
+            detect = lambda image: detect_orb(orb, image,  # noqa: E731
+                                              with_response=with_response)
         self._detect = detect
         self._select = select
         self._post = post_select
@@ -274,6 +280,22 @@ class CandidateTracker:
                                    scores=sel.scores, diagnostics={**sel_diag, **stages})
 
 
+def stage_summary(measurements: Sequence[Measurement],
+                  times_ns: Sequence[int] | None = None) -> dict[str, float]:
+    """Median ms per stage (``stage_*_ms`` diagnostics) over frames, the first excluded
+    (it has no pair); with the per-frame ``process`` times, also the median of the rest."""
+    ms = list(measurements[1:])
+    keys = sorted({k for m in ms for k in m.diagnostics if k.startswith("stage_")})
+    if not keys:
+        return {}
+    st = np.array([[float(m.diagnostics.get(k, 0.0)) for k in keys] for m in ms])
+    out = {k[len("stage_"):-len("_ms")]: float(np.median(st[:, i])) for i, k in enumerate(keys)}
+    if times_ns is not None:
+        total = np.asarray(times_ns[1:len(ms) + 1], float) * 1e-6
+        out["rest"] = float(np.median(np.clip(total - st.sum(axis=1), 0.0, None)))
+    return out
+
+
 def tracker_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
     """The tracker part of a method's effective parameters (for parity checks)."""
     return {k: conf[k] for k in TRACKER_DEFAULTS if k in conf}
@@ -288,6 +310,8 @@ class TrackingEstimator:
 
     conf: Mapping[str, Any]
     name: str
+    #: The selector ranks by detector response (so the detector must read it).
+    uses_response: bool = False
 
     def make_detector(self) -> Detector | None:
         return None  # ORB from the tracker parameters
@@ -303,7 +327,8 @@ class TrackingEstimator:
         self._shape: tuple[int, int] | None = None
         return CandidateTracker(self.conf, detect=self.make_detector(),
                                 select=self.make_selector(),
-                                post_select=self.make_post_selector())
+                                post_select=self.make_post_selector(),
+                                with_response=self.uses_response)
 
     def process(self, frame: Any) -> Measurement:
         """Track the previous frame's selection into ``frame``; select in it for the next."""

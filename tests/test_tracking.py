@@ -76,7 +76,8 @@ def test_oracle_keeps_the_features_nearest_the_exact_flow() -> None:
 
 def test_tracker_reports_stages_and_counts() -> None:
     img = data.gravel()
-    tr = CandidateTracker(TRACKER_DEFAULTS, select=make_selector("response", 60))
+    tr = CandidateTracker(TRACKER_DEFAULTS, select=make_selector("response", 60),
+                          with_response=True)
     first = tr.step(0, 0, crop(img))
     m = tr.step(1, 1, shifted(img, 1.0, 0.5))
     assert not first.valid and m.valid

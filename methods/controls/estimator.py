@@ -65,6 +65,7 @@ class ResponseSelect(_Control):
     name = "sel_response"
     description = "control: orb_lk's candidates, n_keep strongest ORB responses, then LK"
     selector = "response"
+    uses_response = True
 
 
 class MinEigSelect(_Control):
@@ -87,6 +88,7 @@ class GridSelect(_Control):
     name = "sel_grid"
     description = "control: orb_lk's candidates, n_keep spread over a grid by response"
     selector = "grid"
+    uses_response = True
     default_conf = {**_Control.default_conf, "cell_px": 40}
 
     def _selector_kw(self) -> dict[str, Any]:

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import DatasetError
-from bench.tracking import TRACKER_DEFAULTS, detect_orb, lk_params, orb_detector, track_lk
+from bench.tracking import detect_orb, lk_params, orb_detector, track_lk, tracker_conf
 from methods.ours.patches import extract_patches
 
 #: Cumulative drift bound over the L = 5 frames (px), i.e. a mean flow error (bias) of
@@ -67,7 +67,7 @@ def deployed_tracker(conf: Mapping[str, Any] | None = None) -> tuple[tuple[str, 
     from methods.ours.estimator import CnnPrunedOrbEstimator
 
     eff = CnnPrunedOrbEstimator(dict(conf or {})).conf  # validated like a run's
-    return tuple(sorted((k, eff[k]) for k in TRACKER_DEFAULTS))
+    return tuple(sorted(tracker_conf(eff).items()))
 
 
 @dataclass(frozen=True)

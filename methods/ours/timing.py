@@ -22,6 +22,7 @@ import numpy as np
 from bench.estimator import VelocityEstimator
 from bench.logio import open_log
 from bench.registry import resolve
+from bench.tracking import stage_summary
 from methods.ours.estimator import CnnPrunedOrbEstimator
 
 
@@ -42,13 +43,6 @@ def interleaved_times(flight, ours: CnnPrunedOrbEstimator, base: VelocityEstimat
             if est is ours:
                 ms.append(m)
     return np.array(t_o), np.array(t_b), ms
-
-
-def stage_times(ms) -> dict[str, float]:
-    """Median ms per stage over frames, from the measurements' ``stage_*_ms`` diagnostics."""
-    keys = sorted({k for m in ms for k in m.diagnostics if k.startswith("stage_")})
-    return {k[6:-3]: float(np.nanmedian([m.diagnostics.get(k, np.nan) for m in ms[1:]]))
-            for k in keys}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"per-frame median: ours {mo:.2f} ms ({1e3 / mo:.0f} Hz), orb_lk {mb:.2f} ms "
           f"({1e3 / mb:.0f} Hz), ratio {mo / mb:.2f}x; p90 ours "
           f"{np.percentile(t_o, 90) * 1e3:.2f} ms, orb_lk {np.percentile(t_b, 90) * 1e3:.2f} ms")
-    stages = stage_times(ms)
+    stages = stage_summary(ms)
     print("ours stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
     rows = [(i, m.t_ns, m.n_detected, m.n_selected, m.n_tracked, m.diagnostics["tau"])
             for i, m in enumerate(ms) if i > 0]
