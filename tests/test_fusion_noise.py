@@ -59,6 +59,54 @@ def test_mean_flow_cov_ignores_a_few_gross_outliers_and_small_sets():
     assert np.isnan(mean_flow_cov_px2(np.zeros((0, 2)), np.zeros((0, 2)))).all()
 
 
+def _reference_mean_flow_cov(pts: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """The covariance as first written (b3831ed: per-axis medians, two ``lstsq``): the
+    vectorised version must give its values."""
+    def mad(x):
+        return 1.4826 * np.median(np.abs(x - np.median(x)))
+
+    def robust(r):
+        su, sv = mad(r[:, 0]), mad(r[:, 1])
+        c = 0.25 * (mad(r[:, 0] + r[:, 1]) ** 2 - mad(r[:, 0] - r[:, 1]) ** 2)
+        lim = 0.99 * su * sv
+        c = min(max(c, -lim), lim)
+        return np.array([[su * su, c], [c, sv * sv]])
+
+    n = len(flow)
+    if n > 6:
+        X = np.column_stack([np.ones(n), pts - pts.mean(axis=0)])
+        beta = np.linalg.lstsq(X, flow, rcond=None)[0]
+        resid = flow - X @ beta
+        s = np.array([mad(resid[:, 0]), mad(resid[:, 1])])
+        inl = np.all(np.abs(resid) <= 3.5 * np.maximum(s, 1e-9), axis=1)
+        if inl.sum() > 6 and not inl.all():
+            beta = np.linalg.lstsq(X[inl], flow[inl], rcond=None)[0]
+            resid = flow - X @ beta
+        dof = n - 3
+    else:
+        resid = flow - np.median(flow, axis=0)
+        dof = max(n - 1, 1)
+    return robust(resid) * (n / dof) / n
+
+
+def test_vectorised_mean_flow_cov_equals_the_reference():
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        n = int(rng.integers(1, 400))
+        pts = rng.uniform([0, 0], [640, 400], (n, 2))
+        flow = rng.normal(rng.normal(0, 5, 2), rng.uniform(0.01, 2.0), (n, 2))
+        k = int(rng.integers(0, max(n // 5, 1)))
+        flow[:k] += rng.normal(0, 30, (k, 2))  # mismatches: the refit path
+        if trial % 40 == 0:  # all on one line: the degenerate fit
+            pts[:, 1] = 0.5 * pts[:, 0] + 3.0
+        if trial % 7 == 0:  # ties in the medians
+            flow = np.round(flow, 1)
+        ref = _reference_mean_flow_cov(pts, flow)
+        new = mean_flow_cov_px2(pts, flow)
+        np.testing.assert_allclose(new, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max(),
+                                   err_msg=f"trial {trial}, n = {n}")
+
+
 def test_tracked_measurement_carries_the_covariance():
     rng = np.random.default_rng(2)
     p0, flow = _affine_flow(rng, 100)

@@ -23,8 +23,33 @@ AFFINE_DOF = 3
 OUTLIER_SIGMAS = 3.5
 
 
-def _mad_sigma(x: np.ndarray) -> float:
-    return MAD_TO_SIGMA * float(np.median(np.abs(x - np.median(x))))
+#: Rows u, v, u + v, u - v of a residual combination: the per-axis MAD sigmas and the
+#: Gnanadesikan-Kettenring cross term's, in one product.
+_COMBOS = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, -1.0]])
+
+
+def _median_rows(a: np.ndarray) -> np.ndarray:
+    """Median of each row of ``(k, n)``: ``np.median(a, axis=1)`` by one partition,
+    without its per-call overhead (which dominates at a few hundred features)."""
+    n = a.shape[1]
+    h = n // 2
+    if n % 2:
+        return np.partition(a, h, axis=1)[:, h]
+    part = np.partition(a, (h - 1, h), axis=1)
+    return 0.5 * (part[:, h - 1] + part[:, h])
+
+
+def _mad_sigmas(cols: np.ndarray) -> np.ndarray:
+    """``(k,)`` MAD sigmas of the rows of ``(k, n)``."""
+    return MAD_TO_SIGMA * _median_rows(np.abs(cols - _median_rows(cols)[:, None]))
+
+
+def _cov_from_sigmas(s: np.ndarray) -> np.ndarray:
+    """``(2, 2)`` from the MAD sigmas of ``u, v, u + v, u - v``, ``|rho| <= MAX_CORR``."""
+    su, sv = s[0], s[1]
+    lim = MAX_CORR * su * sv
+    c = min(max(0.25 * (s[2] ** 2 - s[3] ** 2), -lim), lim)
+    return np.array([[su * su, c], [c, sv * sv]])
 
 
 def robust_cov_px2(r: np.ndarray) -> np.ndarray:
@@ -34,11 +59,35 @@ def robust_cov_px2(r: np.ndarray) -> np.ndarray:
     ``cov(u, v) = (s(u + v)^2 - s(u - v)^2) / 4`` with the MAD sigma ``s``, its
     correlation clipped to ``|rho| <= MAX_CORR``.
     """
-    su, sv = _mad_sigma(r[:, 0]), _mad_sigma(r[:, 1])
-    c = 0.25 * (_mad_sigma(r[:, 0] + r[:, 1]) ** 2 - _mad_sigma(r[:, 0] - r[:, 1]) ** 2)
-    lim = MAX_CORR * su * sv
-    c = min(max(c, -lim), lim)
-    return np.array([[su * su, c], [c, sv * sv]])
+    r = np.asarray(r, dtype=np.float64).reshape(-1, 2)
+    return _cov_from_sigmas(_mad_sigmas(_COMBOS @ r.T))
+
+
+def _affine_residuals(pts: np.ndarray, flow: np.ndarray,
+                      sel: np.ndarray | None = None) -> np.ndarray:
+    """``(4, N)`` combinations (:data:`_COMBOS`) of every flow's residual about the
+    least-squares affine field fitted to the rows ``sel`` (all by default).
+
+    The field is ``f ~ f_mean + B^T (x - x_mean)`` over ``sel`` with ``B = C^-1 sum dx
+    df^T`` and ``C`` the points' 2x2 scatter, in closed form: the same fit as ``lstsq``
+    on ``[1, x, y]``, without its per-call cost. ``lstsq`` only for a degenerate point
+    set (all on one line: the slope across it is not determined).
+    """
+    p = pts if sel is None else pts[sel]
+    f = flow if sel is None else flow[sel]
+    pm, fm = p.mean(axis=0), f.mean(axis=0)
+    dp = p - pm
+    M = dp.T @ np.concatenate([dp, f - fm], axis=1)  # (2, 4): [C | sum dx df^T]
+    c00, c01, c11 = M[0, 0], M[0, 1], M[1, 1]
+    det = c00 * c11 - c01 * c01
+    if det > 1e-10 * c00 * c11:
+        B = np.array([[c11, -c01], [-c01, c00]]) @ M[:, 2:] / det
+        a = fm - pm @ B
+    else:
+        beta = np.linalg.lstsq(np.column_stack([np.ones(len(p)), dp]), f, rcond=None)[0]
+        B = beta[1:]
+        a = beta[0] - pm @ B
+    return _COMBOS @ (flow - a - pts @ B).T
 
 
 def mean_flow_cov_px2(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
@@ -53,6 +102,9 @@ def mean_flow_cov_px2(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
     covariance of a mean of ``N`` independent errors. With ``N <= 6`` the spread is
     about the median. Tracking errors correlated between features (blur, a common LK
     bias) are not in it; the back-end's floor covers them.
+
+    It runs on every frame of every tracked method, so it is vectorised: at most two
+    closed-form affine fits and four batched partitions, no Python loop.
     """
     pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
     flow = np.asarray(flow_px, dtype=np.float64).reshape(-1, 2)
@@ -60,20 +112,18 @@ def mean_flow_cov_px2(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
     if n == 0:
         return np.full((2, 2), np.nan)
     if n > 2 * AFFINE_DOF:
-        X = np.column_stack([np.ones(n), pts - pts.mean(axis=0)])
-        beta, *_ = np.linalg.lstsq(X, flow, rcond=None)
-        resid = flow - X @ beta
+        cols = _affine_residuals(pts, flow)
+        s = _mad_sigmas(cols)
         # one refit without the gross outliers (mismatches would tilt the field)
-        s = np.array([_mad_sigma(resid[:, 0]), _mad_sigma(resid[:, 1])])
-        inl = np.all(np.abs(resid) <= OUTLIER_SIGMAS * np.maximum(s, 1e-9), axis=1)
-        if inl.sum() > 2 * AFFINE_DOF and not inl.all():
-            beta, *_ = np.linalg.lstsq(X[inl], flow[inl], rcond=None)
-            resid = flow - X @ beta
+        lim = OUTLIER_SIGMAS * np.maximum(s[:2], 1e-9)
+        inl = (np.abs(cols[0]) <= lim[0]) & (np.abs(cols[1]) <= lim[1])
+        if 2 * AFFINE_DOF < np.count_nonzero(inl) < n:
+            s = _mad_sigmas(_affine_residuals(pts, flow, inl))
         dof = n - AFFINE_DOF
     else:
-        resid = flow - np.median(flow, axis=0)
+        s = _mad_sigmas(_COMBOS @ (flow - np.median(flow, axis=0)).T)
         dof = max(n - 1, 1)
-    return robust_cov_px2(resid) * (n / dof) / n
+    return _cov_from_sigmas(s) * (n / dof) / n
 
 
 def camera_velocity_cov(z_mps: np.ndarray, *, h_m: float, dt_s: float, fx: float,
