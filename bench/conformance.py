@@ -7,7 +7,8 @@ small synthetic frames and says, in one line, what it expected and what it got.
   ``default_conf`` is plain data, unknown parameters are refused.
 * ``shapes_units``: on a pure image shift of (+3, +1) px every measurement has the
   documented shapes, the first frame after ``reset`` has no pair, and the mean
-  displacement is that shift in pixels (or a finite planar velocity in m/s).
+  displacement is that shift in pixels (or a finite planar velocity in m/s); a
+  ``cov_disp_px2``, where given, is a finite symmetric positive semi-definite 2x2.
 * ``determinism``: two fresh instances give identical measurements on the same frames.
 * ``reset``: a second pass over a log after ``reset`` equals the first.
 * ``no_leak``: after a log of another size and texture, ``reset`` leaves no trace: the
@@ -207,6 +208,28 @@ class _Context:
                 est.close()
 
 
+#: Relative tolerance of the symmetry and positive semi-definiteness of ``cov_disp_px2``.
+COV_TOL = 1e-9
+
+
+def covariance_problem(cov: Any) -> str:
+    """'' when ``cov`` is a finite symmetric positive semi-definite ``(2, 2)`` (the
+    ``disp_px`` covariance the back-end carries to the camera update), else what is wrong."""
+    a = np.asarray(cov)
+    if a.shape != (2, 2):
+        return f"shape {a.shape}, not (2, 2)"
+    if not np.issubdtype(a.dtype, np.number) or not np.all(np.isfinite(a)):
+        return f"not finite: {a.tolist()}"
+    a = a.astype(np.float64)
+    scale = max(float(np.abs(a).max()), np.finfo(float).tiny)
+    if abs(a[0, 1] - a[1, 0]) > COV_TOL * scale:
+        return f"not symmetric: {a.tolist()}"
+    low = float(np.linalg.eigvalsh(0.5 * (a + a.T))[0])
+    if low < -COV_TOL * scale:
+        return f"not positive semi-definite (eigenvalue {low:.3g}): {a.tolist()}"
+    return ""
+
+
 def check_shapes_units(ctx: _Context) -> str:
     log = ctx.log
     ms = ctx.first()
@@ -231,6 +254,11 @@ def check_shapes_units(ctx: _Context) -> str:
             return f"frame {k}: {len(pts)} points_px but {len(flow)} flow_px"
         if m.scores is not None and pts is not None and len(m.scores) != len(pts):
             return f"frame {k}: {len(m.scores)} scores for {len(pts)} points"
+        if m.cov_disp_px2 is not None:
+            bad = covariance_problem(m.cov_disp_px2)
+            if bad:
+                return (f"frame {k}: cov_disp_px2 must be a finite symmetric positive "
+                        f"semi-definite 2x2 (px^2): {bad}")
     if ms[0].valid:
         return "the first frame after reset() is valid, but it has no previous frame"
     for k, m in enumerate(ms[1:], start=1):

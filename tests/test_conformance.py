@@ -139,6 +139,30 @@ class BadShapes(_Mean):
                            points_px=np.zeros((5, 2)), flow_px=np.zeros((4, 2)))
 
 
+class BadCov(_Mean):
+    """Reports ``cov_disp_px2 = BAD`` (set per subclass) on every valid frame."""
+
+    name = "bad_cov"
+    BAD: object = None
+
+    def process(self, frame):
+        m = super().process(frame)
+        if not m.valid:
+            return m
+        return Measurement(t_ns=m.t_ns, valid=True, disp_px=m.disp_px,
+                           cov_disp_px2=np.asarray(self.BAD, dtype=float))
+
+
+def _bad_cov(name: str, value: object) -> type[BadCov]:
+    return type(name, (BadCov,), {"BAD": value, "__module__": __name__})
+
+
+AsymCov = _bad_cov("AsymCov", [[0.01, 0.005], [0.0, 0.01]])
+IndefiniteCov = _bad_cov("IndefiniteCov", [[0.01, 0.02], [0.02, 0.01]])
+NanCov = _bad_cov("NanCov", [[np.nan, 0.0], [0.0, 0.01]])
+FlatCov = _bad_cov("FlatCov", [0.01, 0.01])
+
+
 def _info(cls: type[VelocityEstimator]) -> MethodInfo:
     return MethodInfo(name=cls.name, target=f"{__name__}:{cls.__name__}", origin="path",
                       cls=cls)
@@ -157,12 +181,25 @@ def test_a_correct_minimal_method_passes() -> None:
     (ArrayConf, "interface", "not plain data"),
     (IgnoresMissingExactFlow, "exact_flow", "ran without the exact flow"),
     (BadShapes, "shapes_units", "5 points_px but 4 flow_px"),
+    (AsymCov, "shapes_units", "cov_disp_px2 must be a finite symmetric positive "
+     "semi-definite 2x2 (px^2): not symmetric"),
+    (IndefiniteCov, "shapes_units", "not positive semi-definite (eigenvalue -0.01)"),
+    (NanCov, "shapes_units", "cov_disp_px2 must be a finite symmetric positive "
+     "semi-definite 2x2 (px^2): not finite"),
+    (FlatCov, "shapes_units", "shape (2,), not (2, 2)"),
 ])
 def test_broken_plugins_fail_the_check_they_break(cls, check: str, words: str) -> None:
     results = {r.name: r for r in check_method(_info(cls))}
     assert not results[check].ok and words in results[check].detail, results[check]
     if check != "interface":
         assert results["interface"].ok
+
+
+def test_a_valid_covariance_passes() -> None:
+    ok = _bad_cov("GoodCov", [[0.01, 0.004], [0.004, 0.02]])
+    assert all(r.ok for r in check_method(_info(ok)))
+    singular = _bad_cov("SingularCov", [[0.01, 0.01], [0.01, 0.01]])  # PSD, rank 1: fine
+    assert all(r.ok for r in check_method(_info(singular)))
 
 
 def test_state_carried_across_logs_fails_no_leak() -> None:
