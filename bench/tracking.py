@@ -15,6 +15,14 @@ real-time system would do it (on the frame's arrival).
 The defaults (:data:`TRACKER_DEFAULTS`) are the single source of truth: plug-ins
 include them by reference (``{**TRACKER_DEFAULTS, ...}``), never by copy.
 
+Lens distortion: with a distorted camera (``calib.json`` coefficients not all zero) the
+measurement is formed in ideal pinhole pixels: both ends of every tracked feature are
+undistorted (``cv2.undistortPoints`` with ``P = K``) before the mean (eq. 15) and its
+covariance, so ``disp_px`` is the displacement a pinhole camera with the same ``K``
+would see. ``points_px`` / ``flow_px`` stay as observed (distorted image pixels): the
+back-end undistorts them itself (:func:`bench.geometry.undistort_flow`). Without
+distortion nothing is undistorted and the results are bit-identical to a pinhole run.
+
 Stage times (``perf_counter``, ms) are returned in ``Measurement.diagnostics`` as
 ``stage_<name>_ms`` for ``detect``, ``select`` and ``track`` (a plug-in adds its own,
 e.g. ``patches`` and ``score``); the runner summarises them per result.
@@ -30,6 +38,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Measurement, check_image
 from bench.fusion.noise import mean_flow_cov_px2
@@ -162,8 +171,24 @@ def track_lk(prev: np.ndarray, cur: np.ndarray, p0_px: np.ndarray, lk: Mapping[s
     return p1.reshape(-1, 2), ok
 
 
+def ideal_flow(points_px: np.ndarray, flow_px: np.ndarray,
+               camera: CameraCalib | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(points, flow)`` ``(N, 2)`` float64 in ideal pinhole pixels of ``camera``'s ``K``.
+
+    Both ends of each displacement are undistorted (:meth:`CameraCalib.undistort_points_px`,
+    ``cv2.undistortPoints`` with ``P = K``). Without a camera or without distortion the
+    inputs come back unchanged (the same objects), so pinhole results stay bit-identical.
+    """
+    if camera is None or not camera.has_distortion or len(points_px) == 0:
+        return points_px, flow_px
+    n = len(points_px)
+    both = camera.undistort_points_px(np.concatenate([points_px, points_px + flow_px]))
+    return both[:n], both[n:] - both[:n]
+
+
 def tracked_measurement(t_ns: int, p0_px: np.ndarray, p1_px: np.ndarray, ok: np.ndarray, *,
-                        min_tracked: int, n_detected: int | None = None,
+                        min_tracked: int, camera: CameraCalib | None = None,
+                        n_detected: int | None = None,
                         scores: np.ndarray | None = None,
                         diagnostics: Mapping[str, float] | None = None,
                         extras: Mapping[str, Any] | None = None) -> Measurement:
@@ -173,10 +198,15 @@ def tracked_measurement(t_ns: int, p0_px: np.ndarray, p1_px: np.ndarray, ok: np.
     (:func:`bench.fusion.noise.mean_flow_cov_px2`), computed here once for every
     method on the shared tracker.
 
+    With a distorted ``camera`` the mean, its covariance and the flow spread are those of
+    the undistorted features (:func:`ideal_flow`); ``points_px`` / ``flow_px`` are kept
+    as observed (the back-end undistorts them for exact derotation).
+
     Args:
-        p0_px, p1_px: ``(N, 2)`` positions in the previous / current frame.
+        p0_px, p1_px: ``(N, 2)`` positions in the previous / current frame (image px).
         ok: ``(N,)`` bool, tracked successfully.
         min_tracked: fewer tracked features give an invalid measurement.
+        camera: the log's camera (for its distortion); None: taken as pinhole.
         n_detected: candidates the ``N`` selected ones were chosen from (default ``N``).
         scores: ``(N,)`` per-feature scores of the detector or selector, if any.
     """
@@ -189,12 +219,13 @@ def tracked_measurement(t_ns: int, p0_px: np.ndarray, p1_px: np.ndarray, ok: np.
         return Measurement.invalid(t_ns, **counts)
     pts = p0_px[ok].astype(np.float64)
     flow = p1_px[ok].astype(np.float64) - pts
-    diag["flow_std_u_px"] = float(flow[:, 0].std())
-    diag["flow_std_v_px"] = float(flow[:, 1].std())
+    pts_i, flow_i = ideal_flow(pts, flow, camera)  # eq. 15 in pinhole pixels
+    diag["flow_std_u_px"] = float(flow_i[:, 0].std())
+    diag["flow_std_v_px"] = float(flow_i[:, 1].std())
     # covariance of the mean flow: robust spread about the affine flow field, over n
-    return Measurement(t_ns=t_ns, valid=True, disp_px=flow.mean(axis=0), points_px=pts,
+    return Measurement(t_ns=t_ns, valid=True, disp_px=flow_i.mean(axis=0), points_px=pts,
                        flow_px=flow, scores=None if scores is None else scores[ok],
-                       cov_disp_px2=mean_flow_cov_px2(pts, flow), **counts)
+                       cov_disp_px2=mean_flow_cov_px2(pts_i, flow_i), **counts)
 
 
 class StageClock:
@@ -232,12 +263,15 @@ class CandidateTracker:
         select: selector; all candidates when None.
         post_select: optional selection after tracking (oracle control).
         with_response: the default detector reads ORB responses (for selectors using them).
+        camera: the log's camera: with distortion, eq. 15 is formed on undistorted
+            points (:func:`tracked_measurement`); None: pinhole.
     """
 
     def __init__(self, conf: Mapping[str, Any], *, detect: Detector | None = None,
                  select: Selector | None = None, post_select: PostSelector | None = None,
-                 with_response: bool = False) -> None:
+                 with_response: bool = False, camera: CameraCalib | None = None) -> None:
         self.conf = conf
+        self.camera = camera
         if detect is None:
             orb = orb_detector(conf)
             detect = lambda image: detect_orb(orb, image,  # noqa: E731
@@ -283,7 +317,8 @@ class CandidateTracker:
             return Measurement.invalid(t_ns, n_detected=n_det, n_selected=len(sel),
                                        diagnostics={**sel_diag, **stages})
         return tracked_measurement(t_ns, sel.points_px, p1, ok,
-                                   min_tracked=self.conf["min_tracked"], n_detected=n_det,
+                                   min_tracked=self.conf["min_tracked"], camera=self.camera,
+                                   n_detected=n_det,
                                    scores=sel.scores, diagnostics={**sel_diag, **stages})
 
 
@@ -335,7 +370,8 @@ class TrackingEstimator:
         return CandidateTracker(self.conf, detect=self.make_detector(),
                                 select=self.make_selector(),
                                 post_select=self.make_post_selector(),
-                                with_response=self.uses_response)
+                                with_response=self.uses_response,
+                                camera=getattr(self, "calib", None))
 
     def process(self, frame: Any) -> Measurement:
         """Track the previous frame's selection into ``frame``; select in it for the next."""

@@ -13,6 +13,13 @@ the frame; samples farther than ``outlier_k`` robust standard deviations (1.4826
 from the per-axis median are dropped, and the mean of the rest is ``disp_px``. The
 kept samples go out as ``points_px`` / ``flow_px`` so the back-end removes each one's
 rotational flow exactly (its mean of derotated flow is then over the same samples).
+
+Lens distortion: with a distorted camera ``disp_px`` is the mean of the kept samples'
+flow undistorted at both ends (:func:`bench.tracking.ideal_flow`, as for the feature
+trackers), so that it is in ideal pinhole pixels; ``points_px`` / ``flow_px`` stay as
+observed, since the back-end undistorts them itself. The dense flow is computed on the
+distorted image: undistorting the whole frame would cost a full remap per frame, and the
+per-sample correction is exact for the displacement of each sample.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import numpy as np
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
-from bench.tracking import StageClock
+from bench.tracking import StageClock, ideal_flow
 
 PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
            "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
@@ -144,9 +151,10 @@ class DisEstimator(VelocityEstimator):
             return Measurement.invalid(frame.t_ns, diagnostics={**diag, **clock.diagnostics()},
                                        **counts)
         f_in = f[keep]
-        diag["flow_std_u_px"] = float(f_in[:, 0].std())
-        diag["flow_std_v_px"] = float(f_in[:, 1].std())
-        disp = f_in.mean(axis=0)
+        f_ideal = ideal_flow(pts[keep], f_in, self.calib)[1]  # f_in itself when pinhole
+        diag["flow_std_u_px"] = float(f_ideal[:, 0].std())
+        diag["flow_std_v_px"] = float(f_ideal[:, 1].std())
+        disp = f_ideal.mean(axis=0)
         clock.lap("reduce")
         return Measurement(t_ns=frame.t_ns, valid=True, disp_px=disp, points_px=pts[keep],
                            flow_px=f_in, diagnostics={**diag, **clock.diagnostics()},

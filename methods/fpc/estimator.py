@@ -4,6 +4,12 @@ Each frame's windowed spectrum is computed once, when the frame arrives, and kep
 the next call: a real-time implementation transforms every frame exactly once, so per
 frame the cost is one forward FFT, the cross-power normalisation, one inverse FFT and
 the peak search.
+
+Lens distortion: a translation of the floor is a translation of the ideal pinhole
+image only, so with a distorted camera the central crop is remapped to the ideal
+pinhole image of the same ``K`` before the transform (``cv2.remap`` with maps of the
+crop alone from ``cv2.initUndistortRectifyMap``, computed once per camera in
+``reset``); ``disp_px`` is then in ideal pixels. A pinhole camera is not remapped.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ class PhaseCorrelationEstimator(VelocityEstimator):
     ``crop`` keeps the central part of the image: under yaw the flow grows with the
     distance from the centre and smears the peak, so a smaller field of view can win.
     No ``points_px``: the back-end derotates with the first-order model (eq. 17-18).
+    With a distorted camera the crop is undistorted first (module docstring).
     """
 
     name = "fpc"
@@ -81,6 +88,7 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         self._shape: tuple[int, int] | None = None
         self._window: np.ndarray | None = None
         self._window_sum: float | None = None
+        self._maps: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self, calib: CameraCalib) -> None:
         super().reset(calib)
@@ -88,6 +96,23 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         self._shape = None
         self._window = None
         self._window_sum = None
+        self._maps = None
+        if calib.has_distortion:
+            # remap maps of the crop only: ideal crop pixel -> distorted source pixel
+            (y0, x0, ch, cw) = self._crop_box((calib.height, calib.width))
+            m1, m2 = calib.undistort_maps()
+            self._maps = (np.ascontiguousarray(m1[y0:y0 + ch, x0:x0 + cw]),
+                          np.ascontiguousarray(m2[y0:y0 + ch, x0:x0 + cw]))
+
+    def _crop_box(self, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+        """``(y0, x0, height, width)`` of the centred crop (sides multiples of ``downscale``)."""
+        s, c = self.conf["downscale"], self.conf["crop"]
+        h, w = shape
+        ch, cw = int(h * c) // s * s, int(w * c) // s * s
+        if ch // s < 16 or cw // s < 16:
+            raise BenchError(f"{self.name}: crop={c}, downscale={s} leave under 16 px of a "
+                             f"{w}x{h} image")
+        return (h - ch) // 2, (w - cw) // 2, ch, cw
 
     def _prepare(self, image: np.ndarray) -> np.ndarray:
         """The central ``crop`` of ``image`` at 1/``downscale`` resolution.
@@ -95,14 +120,17 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         Both are chosen so that the scale is exact and the crop stays centred: the
         displacement of the crop is the image's (a pure translation model).
         """
-        s, c = self.conf["downscale"], self.conf["crop"]
-        h, w = image.shape
-        ch, cw = int(h * c) // s * s, int(w * c) // s * s
-        if ch // s < 16 or cw // s < 16:
-            raise BenchError(f"{self.name}: crop={c}, downscale={s} leave under 16 px of a "
-                             f"{w}x{h} image")
-        y0, x0 = (h - ch) // 2, (w - cw) // 2
-        img = image[y0:y0 + ch, x0:x0 + cw]
+        s = self.conf["downscale"]
+        if self._maps is not None:
+            cal = self.calib
+            if image.shape != (cal.height, cal.width):
+                raise BenchError(f"{self.name}: a {image.shape[1]}x{image.shape[0]} frame from "
+                                 f"a camera calibrated at {cal.width}x{cal.height}")
+            img = cv2.remap(image, *self._maps, cv2.INTER_LINEAR)
+            ch, cw = img.shape
+        else:
+            y0, x0, ch, cw = self._crop_box(image.shape)
+            img = image[y0:y0 + ch, x0:x0 + cw]
         if s == 1:
             return img
         return cv2.resize(img, (cw // s, ch // s), interpolation=cv2.INTER_AREA)

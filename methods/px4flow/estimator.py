@@ -10,6 +10,13 @@ window follows the rotation and its radius is left for the translation; without 
 samples (or with ``gyro_aided=False``) it is zero. The measured flow still contains the
 rotation: the shared back-end removes it (exactly, per block, from ``points_px`` /
 ``flow_px``), as PX4Flow removes it with its gyro after matching.
+
+Lens distortion: with a distorted camera each accepted block's displacement is
+undistorted at both ends (its centre in the previous frame and where it landed,
+:func:`bench.tracking.ideal_flow`) before the aggregate, so ``disp_px`` is in ideal
+pinhole pixels; the per-block ``points_px`` / ``flow_px`` stay as observed (the
+back-end undistorts them itself). The matching itself runs on the distorted image, as
+on the sensor.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
 from bench.geometry import camera_rotation_between, infinite_homography
-from bench.tracking import StageClock
+from bench.tracking import StageClock, ideal_flow
 from methods.px4flow.blockmatch import SUBPIXEL, lattice, match_blocks
 
 AGGREGATES = ("mean", "median")
@@ -162,10 +169,12 @@ class Px4FlowEstimator(VelocityEstimator):
         if n_ok < min(c["min_blocks"], nb):
             return Measurement.invalid(frame.t_ns, diagnostics=diag, **counts)
         flow = bf.flow_px[ok] * c["downscale"]
+        centres = self._centres_px[ok]
+        flow_ideal = ideal_flow(centres, flow, self.calib)[1]  # flow itself when pinhole
         diag["sad_px"] = float(np.median(bf.sad_px[ok]))
         if c["aggregate"] == "median":
-            return Measurement(t_ns=frame.t_ns, valid=True, disp_px=np.median(flow, axis=0),
-                               diagnostics=diag, **counts)
-        return Measurement(t_ns=frame.t_ns, valid=True, disp_px=flow.mean(axis=0),
-                           points_px=self._centres_px[ok].copy(), flow_px=flow,
-                           diagnostics=diag, **counts)
+            return Measurement(t_ns=frame.t_ns, valid=True,
+                               disp_px=np.median(flow_ideal, axis=0), diagnostics=diag,
+                               **counts)
+        return Measurement(t_ns=frame.t_ns, valid=True, disp_px=flow_ideal.mean(axis=0),
+                           points_px=centres.copy(), flow_px=flow, diagnostics=diag, **counts)

@@ -162,5 +162,5 @@ class RlofEstimator(VelocityEstimator):
         if p1 is None:
             return Measurement.invalid(frame.t_ns, n_detected=len(p0), n_selected=len(p0),
                                        diagnostics=stages)
-        return tracked_measurement(frame.t_ns, p0, p1, ok,
-                                   min_tracked=self.conf["min_tracked"], diagnostics=stages)
+        return tracked_measurement(frame.t_ns, p0, p1, ok, min_tracked=self.conf["min_tracked"],
+                                   camera=self.calib, diagnostics=stages)

@@ -79,7 +79,8 @@ class ShiTomasiLkEstimator(TrackingEstimator, VelocityEstimator):
         # the shared checks; ORB's keys (unused here) checked at their shared defaults
         check_tracker_conf({**TRACKER_DEFAULTS, **self.conf}, self.name)
         self._shape = None
-        return CandidateTracker(self.conf, detect=self.make_detector())
+        return CandidateTracker(self.conf, detect=self.make_detector(),
+                                camera=getattr(self, "calib", None))
 
     def reset(self, calib: CameraCalib) -> None:
         super().reset(calib)

@@ -211,7 +211,8 @@ class SuperPointEstimator(VelocityEstimator):
             p1 = p1[:, None]
         clock.lap("track")
         return tracked_measurement(frame.t_ns, p0[:, 0], p1[:, 0], ok,
-                                   min_tracked=self.conf["min_tracked"], scores=s0,
+                                   min_tracked=self.conf["min_tracked"], camera=self.calib,
+                                   scores=s0,
                                    diagnostics=clock.diagnostics())
 
     def identity(self) -> dict[str, Any]:
