@@ -165,7 +165,7 @@ class PassTask:
     fconf: dict[str, Any]
     opts: Any  # bench.runner.RunOptions, progress off
     threads: int
-    count_source: tuple[str, str] | None = None
+    count_source: tuple[str, str, str] | None = None
     schedule: dict[int, int] | None = None
     #: A setup error found on the client (e.g. a count source that is not stored).
     error: str | None = None
@@ -284,9 +284,10 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
         n_frames = len(log) if opts.max_frames is None else min(len(log), opts.max_frames)
         logrec = runner._log_record(log_path, log, n_frames)
 
-        def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int, *extra: Any) -> str:
-            return stable_hash([fp, n_frames, info.name, info.target, conf,  # noqa: B023
-                                runner.code_version(info), fconf, opts.align, trial, *extra])
+        def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int,
+                   *extra: Any) -> tuple[str, str]:
+            return runner.job_keys(fp, n_frames, info, conf, trial, fconf,  # noqa: B023
+                                   opts.align, *extra)
 
         for trial in range(opts.trials):
             matched: list[PassTask] = []
@@ -298,8 +299,8 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                     continue
                 source = runner._count_source(info, params[info.name], methods, overrides,
                                               key_of)
-                key = key_of(info, params[info.name], trial,
-                             *(("counts", source[1]) if source else ()))
+                _, key = key_of(info, params[info.name], trial,
+                                *(("counts", source[2]) if source else ()))
                 p.keys.append(key)
                 prev = store.get(key)
                 if prev is not None and prev.get("status") == "ok" and not opts.force:

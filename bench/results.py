@@ -106,6 +106,10 @@ def atomic_write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+#: Version of the stored-measurement file format (``measurements/<key>.pkl``).
+MEASUREMENTS_FORMAT = 1
+
+
 class ResultStore:
     """Read and write the results of one run directory."""
 
@@ -168,6 +172,35 @@ class ResultStore:
         if series is not None:
             atomic_write_npz(self.series_path(key), series)
         atomic_write_json(self.result_path(key), {**result, "key": key})
+
+    def measurements_path(self, mkey: str) -> Path:
+        return self.run_dir / "measurements" / f"{mkey}.pkl"
+
+    def put_measurements(self, mkey: str, record: Mapping[str, Any]) -> None:
+        """Store one front-end pass (``bench.runner.measurements_record``), atomically.
+
+        A pickle: the run directory's own cache, written and read by this suite only.
+        """
+        import pickle
+
+        atomic_write_bytes(self.measurements_path(mkey),
+                           pickle.dumps(dict(record), protocol=pickle.HIGHEST_PROTOCOL))
+
+    def get_measurements(self, mkey: str) -> dict[str, Any] | None:
+        """A stored front-end pass, or None (absent, unreadable or of another format)."""
+        import pickle
+
+        p = self.measurements_path(mkey)
+        if not p.is_file():
+            return None
+        try:
+            rec = pickle.loads(p.read_bytes())
+        except Exception:  # a cache: anything unreadable is computed again
+            return None
+        if not isinstance(rec, dict) or rec.get("format") != MEASUREMENTS_FORMAT \
+                or rec.get("mkey") != mkey:
+            return None
+        return rec
 
     def all(self) -> list[dict[str, Any]]:
         d = self.run_dir / "results"

@@ -25,13 +25,19 @@ from bench.errors import BenchError, LogError
 from bench.estimator import Measurement, VelocityEstimator
 from bench.logio import FlightLog, open_log
 from bench.registry import MethodInfo
-from bench.results import ResultStore, log_fingerprint, stable_hash
+from bench.results import MEASUREMENTS_FORMAT, ResultStore, log_fingerprint, stable_hash
 
 log_ = logging.getLogger(__name__)
 
-#: Core modules whose source determines every result (part of the cache key).
-_CORE_MODULES = ("bench.estimator", "bench.logio", "bench.geometry", "bench.backend",
-                 "bench.fusion", "bench.metrics", "bench.runner")
+#: Core modules whose source determines a front-end's measurements (with the method's
+#: own package): the key of the stored measurements. The shared tracker forms the eq. 15
+#: measurement and its covariance (``bench.fusion.noise``), so both are in.
+_FRONTEND_MODULES = ("bench.estimator", "bench.logio", "bench.calib", "bench.frames",
+                     "bench.geometry", "bench.tracking", "bench.selection", "bench.inference",
+                     "bench.exactflow", "bench.fusion.noise", "bench.trajectory")
+#: Core modules that turn stored measurements into a result (fusion, metrics, the record).
+_FUSION_MODULES = ("bench.backend", "bench.fusion", "bench.geometry", "bench.metrics",
+                   "bench.align", "bench.trajectory", "bench.runner")
 TAG_KEYS = ("trajectory", "speed_mps", "lighting", "scene", "split")
 
 
@@ -57,6 +63,9 @@ class RunOptions:
     max_frames: int | None = None
     align: str = "none"
     progress: bool = True
+    #: store each front-end pass's measurements (``measurements/``), so that a change of
+    #: back-end settings or code re-fuses them instead of running the front-end again
+    keep_measurements: bool = True
     machine: dict[str, Any] = field(default_factory=dict)
 
 
@@ -68,6 +77,8 @@ class RunSummary:
     run_dir: Path | None = None
     #: ``ok`` results that carry a warning flag (e.g. IMU-only: no camera update fused).
     flagged: list[str] = field(default_factory=list)
+    #: results fused again from stored measurements (the front-end did not run)
+    refused: int = 0
 
 
 def _source_hash(module_name: str) -> str:
@@ -84,11 +95,31 @@ def _source_hash(module_name: str) -> str:
 
 
 def code_version(info: MethodInfo) -> dict[str, str]:
-    """Source hashes of the core and of the method's package."""
+    """Source hashes of the core's front-end modules and of the method's package."""
     method_mod = info.target.partition(":")[0]
     top = method_mod.rsplit(".", 1)[0] if method_mod.count(".") >= 2 else method_mod
-    return {"core": stable_hash([_source_hash(m) for m in _CORE_MODULES]),
+    return {"core": stable_hash([_source_hash(m) for m in _FRONTEND_MODULES]),
             "method": _source_hash(top)}
+
+
+def fusion_version() -> str:
+    """Source hash of the core modules that fuse and score stored measurements."""
+    return stable_hash([_source_hash(m) for m in _FUSION_MODULES])
+
+
+def job_keys(fp: str, n_frames: int, info: MethodInfo, conf: Mapping[str, Any], trial: int,
+             fconf: Mapping[str, Any], align: str, *extra: Any) -> tuple[str, str]:
+    """``(measurements key, result key)`` of one (log, method, trial).
+
+    The first names the front-end's stored measurements: the log's content, the frames,
+    the method, its parameters, the front-end code and the trial (``extra``: a count
+    source's measurements key). The result key adds what fusion and scoring depend on,
+    so a change of back-end settings or code re-fuses stored measurements without
+    running the front-end again.
+    """
+    mkey = stable_hash([fp, n_frames, info.name, info.target, conf, code_version(info),
+                        trial, *extra])
+    return mkey, stable_hash([mkey, fusion_version(), fconf, align])
 
 
 def method_conf(info: MethodInfo, overrides: Overrides) -> dict[str, Any]:
@@ -152,9 +183,14 @@ class _Job:
     measurements: list[Measurement] = field(default_factory=list)
     times_ns: list[int] = field(default_factory=list)
     error: str | None = None
-    #: count-matched control: (source method, key of the source's result on the log)
-    count_source: tuple[str, str] | None = None
+    #: count-matched control: (source method, key of the source's result on the log, key
+    #: of the source's measurements)
+    count_source: tuple[str, str, str] | None = None
     schedule: dict[int, int] | None = None
+    #: key of this job's stored measurements (:func:`job_keys`)
+    mkey: str = ""
+    #: the stored front-end pass this job re-fuses (None: the front-end runs)
+    stored: dict[str, Any] | None = None
 
 
 def _timing_summary(times_ns: np.ndarray) -> dict[str, float]:
@@ -192,8 +228,7 @@ def _series(job: _Job, backend: Any, log: FlightLog) -> dict[str, np.ndarray]:
         out["feat_score"] = np.concatenate(
             [s if s is not None else np.full(len(p), np.nan) for _, p, s in pts]
         ).astype(np.float32)
-    mid = len(ms) // 2
-    cand_i = next((i for i in range(mid, len(ms)) if "candidates_px" in ms[i].extras), None)
+    cand_i = _candidate_frame(ms)
     if cand_i is not None:  # all candidates of one frame (thesis fig. 24)
         out["cand_px"] = np.asarray(ms[cand_i].extras["candidates_px"], np.float32)
         out["cand_frame"] = np.int32(cand_i)
@@ -216,6 +251,27 @@ def _series(job: _Job, backend: Any, log: FlightLog) -> dict[str, np.ndarray]:
         if backend.cov_camera_mps2 is not None:  # the camera update's noise (m/s)^2
             out["cov_camera_mps2"] = backend.cov_camera_mps2
     return out
+
+
+def _candidate_frame(ms: Sequence[Measurement]) -> int | None:
+    """The frame whose candidates the series keeps: the first with any from mid-log."""
+    return next((i for i in range(len(ms) // 2, len(ms)) if "candidates_px" in ms[i].extras),
+                None)
+
+
+def measurements_record(job: _Job, res: Mapping[str, Any]) -> dict[str, Any]:
+    """What a fresh front-end pass stores for fusing again (``measurements/<mkey>.pkl``):
+    the measurements (figure extras kept on the series' candidate frame only), the
+    per-frame times, and the pass's identity and machine."""
+    import dataclasses
+
+    ms = job.measurements
+    cand_i = _candidate_frame(ms)
+    slim = [m if i == cand_i or not m.extras else dataclasses.replace(m, extras={})
+            for i, m in enumerate(ms)]
+    return {"format": MEASUREMENTS_FORMAT, "mkey": job.mkey, "method": job.info.name,
+            "trial": job.trial, "measurements": slim, "times_ns": list(job.times_ns),
+            "identity": res["method"]["identity"], "machine": res.get("machine", {})}
 
 
 def _features_summary(ms: Sequence[Measurement]) -> dict[str, float]:
@@ -272,9 +328,13 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                            "params": params.get(info.name, {})},
                 "machine": opts.machine}
 
+    def keep(job: _Job, res: Mapping[str, Any]) -> None:
+        store.put_measurements(job.mkey, measurements_record(job, res))
+
     def finish(jobs: list[_Job], log: FlightLog, trial: int, logrec: dict[str, Any]) -> None:
         _finish_jobs(jobs, log, fconf, opts, emit,
-                     lambda job: base(job.info, trial, logrec), summary)
+                     lambda job: base(job.info, trial, logrec), summary,
+                     keep=keep if opts.keep_measurements else None)
 
     for log_path in logs:
         log_path = Path(log_path)
@@ -291,13 +351,15 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
         n_frames = len(log) if opts.max_frames is None else min(len(log), opts.max_frames)
         logrec = _log_record(log_path, log, n_frames)
 
-        def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int, *extra: Any) -> str:
-            return stable_hash([fp, n_frames, info.name, info.target, conf,  # noqa: B023
-                                code_version(info), fconf, opts.align, trial, *extra])
+        def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int,
+                   *extra: Any) -> tuple[str, str]:
+            return job_keys(fp, n_frames, info, conf, trial, fconf, opts.align,  # noqa: B023
+                            *extra)
 
         for trial in range(opts.trials):
             jobs: list[_Job] = []
             matched: list[_Job] = []  # controls that keep another method's per-frame count
+            refuse: list[_Job] = []  # stored measurements, fused again
             for info in methods:
                 if not info.available:
                     key = stable_hash(["unavailable", fp, info.name, trial])
@@ -305,14 +367,22 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                                "error": f"unavailable: {info.error}"})
                     continue
                 source = _count_source(info, params[info.name], methods, overrides, key_of)
-                key = key_of(info, params[info.name], trial,
-                             *(("counts", source[1]) if source else ()))
+                mkey, key = key_of(info, params[info.name], trial,
+                                   *(("counts", source[2]) if source else ()))
                 prev = store.get(key)
                 if prev is not None and prev.get("status") == "ok" and not opts.force:
                     summary.reused += 1
                     continue
-                job = _Job(info, trial, key, params[info.name], count_source=source)
-                (matched if source else jobs).append(job)
+                job = _Job(info, trial, key, params[info.name], count_source=source,
+                           mkey=mkey)
+                if not opts.force and opts.keep_measurements:
+                    job.stored = store.get_measurements(mkey)
+                if job.stored is not None:
+                    refuse.append(job)
+                else:
+                    (matched if source else jobs).append(job)
+            if refuse:  # first: a count source re-fused here writes the series its
+                finish(refuse, log, trial, logrec)  # controls read below
             if jobs:
                 _log_pass(log, n_frames, jobs, opts, trial)
             finish(jobs, log, trial, logrec)
@@ -325,10 +395,11 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
 
 
 def _count_source(info: MethodInfo, conf: Mapping[str, Any], methods: Sequence[MethodInfo],
-                  overrides: Overrides, key_of: Callable[..., str]
-                  ) -> tuple[str, str] | None:
-    """``(source method, key of its trial-0 result on this log)`` for a count-matched
-    control, else None. The source's parameters are this run's, or its defaults."""
+                  overrides: Overrides, key_of: Callable[..., tuple[str, str]]
+                  ) -> tuple[str, str, str] | None:
+    """``(source method, key of its trial-0 result, key of its trial-0 measurements)`` on
+    this log for a count-matched control, else None. The source's parameters are this
+    run's, or its defaults."""
     conf_key = info.load().count_source_key
     name = conf.get(conf_key) if conf_key else None
     if not name:
@@ -339,15 +410,16 @@ def _count_source(info: MethodInfo, conf: Mapping[str, Any], methods: Sequence[M
     try:
         src = by_name.get(name) or resolve([name])[0]
     except BenchError:
-        return (name, "!unknown")  # the job fails clearly before its pass
+        return (name, "!unknown", "!unknown")  # the job fails clearly before its pass
     if not src.available:
-        return (name, "!unavailable")
-    return (name, key_of(src, method_conf(src, overrides), 0))
+        return (name, "!unavailable", "!unavailable")
+    mkey, key = key_of(src, method_conf(src, overrides), 0)
+    return (name, key, mkey)
 
 
 def _load_count_schedule(job: _Job, store: ResultStore) -> None:
     """The source's kept count per frame time, from its stored series (or a job error)."""
-    name, key = job.count_source
+    name, key, _ = job.count_source
     param = f"{job.info.name}.{job.info.load().count_source_key}"
     if key.startswith("!"):
         job.error = f"setup: {param}={name}: {key[1:]} method"
@@ -371,11 +443,30 @@ def count_schedule(series: Mapping[str, Any]) -> dict[int, int]:
 
 def _finish_jobs(jobs: list[_Job], log: FlightLog, fconf: Mapping[str, Any], opts: RunOptions,
                  emit: Callable[..., None], res_of: Callable[[_Job], dict[str, Any]],
-                 summary: RunSummary) -> None:
-    """Fuse, evaluate and store every job of a pass; close the estimators."""
+                 summary: RunSummary, *,
+                 keep: Callable[[_Job, Mapping[str, Any]], None] | None = None) -> None:
+    """Fuse, evaluate and store every job of a pass (``keep``: store each fresh pass's
+    measurements first); close the estimators.
+
+    A job with ``stored`` measurements is fused again from them: its result keeps the
+    front-end pass's identity, machine and timing, and names the run that fused it in
+    ``fused_by``.
+    """
     for job in jobs:
         res = res_of(job)
-        res["method"]["identity"] = safe_identity(job.est)
+        if job.stored is not None:
+            job.measurements = job.stored["measurements"]
+            job.times_ns = job.stored["times_ns"]
+            res["method"]["identity"] = job.stored["identity"]
+            res["machine"] = job.stored["machine"]
+        else:
+            res["method"]["identity"] = safe_identity(job.est)
+            if keep is not None and job.error is None and job.measurements:
+                try:
+                    keep(job, res)
+                except OSError as exc:  # a cache; the result itself is still written
+                    log_.warning("measurements of %s not stored: %s", job.info.name, exc)
+        res["fused_by"] = {k: opts.machine.get(k) for k in ("git_commit", "date", "host")}
         if job.count_source is not None:
             res["method"]["count_source"] = {"method": job.count_source[0],
                                              "key": job.count_source[1]}
@@ -390,7 +481,10 @@ def _finish_jobs(jobs: list[_Job], log: FlightLog, fconf: Mapping[str, Any], opt
                            "error": f"back-end: {type(exc).__name__}: {exc}"})
             continue
         emit(job.key, {**res, **result, "status": "ok"}, series)
-        summary.computed += 1
+        if job.stored is not None:
+            summary.refused += 1
+        else:
+            summary.computed += 1
     for job in jobs:
         if job.est is not None:
             job.est.close()

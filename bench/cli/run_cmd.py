@@ -119,8 +119,10 @@ def run(args) -> int:
                 summary = run_dask(logs, methods, overrides, opts, client, threads=threads)
         else:
             summary = run_suite(logs, methods, overrides, opts)
-    print(f"{summary.computed} computed, {summary.reused} reused, {len(summary.failed)} failed "
-          f"-> {out}", file=sys.stderr)
+    refused = (f", {summary.refused} re-fused from stored measurements"
+               if getattr(summary, "refused", 0) else "")
+    print(f"{summary.computed} computed, {summary.reused} reused{refused}, "
+          f"{len(summary.failed)} failed -> {out}", file=sys.stderr)
     for line in _failure_lines(summary.failed, len(methods) * args.trials):
         print(f"  FAILED {line}", file=sys.stderr)
     for line in summary.flagged:

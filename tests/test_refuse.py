@@ -1,0 +1,115 @@
+"""Stored front-end measurements: a change of back-end settings re-fuses them (the
+front-end does not run again) and gives exactly the result a fresh run gives."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from bench.cli import main
+from bench.registry import resolve
+from bench.results import ResultStore
+from bench.runner import RunOptions, job_keys
+from bench.runner import run as run_suite
+from tests.conftest import make_tiny_log
+
+# sel_mineig keeps sel_random's per-frame count (a count-matched control and its source),
+# without the CNN.
+COMMON = ["--no-progress", "--warmup", "0", "--no-report", "--set", "sel_random.match=",
+          "--set", "sel_random.n_keep=30", "--set", "sel_mineig.match=sel_random"]
+
+
+def _ok(run: Path, skip: set[str] = frozenset()) -> dict[tuple[str, int], dict]:
+    out = {}
+    for p in sorted((run / "results").glob("*.json")):
+        r = json.loads(p.read_text())
+        if r["key"] in skip:
+            continue
+        assert r["status"] == "ok", r.get("error")
+        out[(r["method"]["name"], r["trial"])] = r
+    return out
+
+
+def test_new_fusion_settings_refuse_stored_measurements(tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch,
+                                                        capsys) -> None:
+    log = make_tiny_log(tmp_path, n_frames=8)
+    run, fresh = tmp_path / "run", tmp_path / "fresh"
+    methods = ["--methods", "orb_lk,sel_random,sel_mineig", "--suite", str(log)]
+    assert main(["run", *methods, "--out", str(run), *COMMON]) == 0
+    first = _ok(run)
+    assert len(list((run / "measurements").glob("*.pkl"))) == 3
+
+    # From here on the front-end must not run: a process() call would fail the job.
+    from bench import runner
+
+    def no_pass(*a, **k):
+        raise AssertionError("the front-end ran again")
+
+    monkeypatch.setattr(runner, "_log_pass", no_pass)
+    setting = ["--set", "fusion.cam_floor_px=0.9"]
+    capsys.readouterr()
+    assert main(["run", *methods, "--out", str(run), *COMMON, *setting]) == 0
+    assert "3 re-fused from stored measurements" in capsys.readouterr().err
+    refused = _ok(run, skip={x["key"] for x in first.values()})
+    assert len(refused) == 3
+    monkeypatch.undo()
+
+    # A fresh run with the same settings in another directory: the same numbers.
+    assert main(["run", *methods, "--out", str(fresh), *COMMON, *setting]) == 0
+    for k, r in _ok(fresh).items():
+        assert refused[k]["key"] == r["key"]
+        assert refused[k]["metrics"] == r["metrics"]
+        assert refused[k]["fusion_stats"] == {**r["fusion_stats"], "loop_cpu_s":
+                                              refused[k]["fusion_stats"]["loop_cpu_s"],
+                                              "geometry_time_s":
+                                              refused[k]["fusion_stats"]["geometry_time_s"]}
+        assert refused[k]["features"] == r["features"]
+        # the re-fused result keeps the front-end pass's identity and timing
+        assert refused[k]["timing"]["time_mean_ms"] == first[k]["timing"]["time_mean_ms"]
+        assert refused[k]["method"]["identity"] == first[k]["method"]["identity"]
+    # the settings changed the fused numbers (the test is not vacuous)
+    assert any(refused[k]["metrics"]["vel_rmse_mps"] != first[k]["metrics"]["vel_rmse_mps"]
+               for k in refused)
+
+
+def test_measurement_key_ignores_fusion_and_result_key_does_not(tmp_path: Path) -> None:
+    info = resolve(["orb_lk"])[0]
+    a = job_keys("fp", 8, info, {"x": 1}, 0, {"cam_floor_px": 0.3}, "none")
+    b = job_keys("fp", 8, info, {"x": 1}, 0, {"cam_floor_px": 0.4}, "none")
+    c = job_keys("fp", 8, info, {"x": 2}, 0, {"cam_floor_px": 0.3}, "none")
+    assert a[0] == b[0] and a[1] != b[1]
+    assert c[0] != a[0]
+    assert job_keys("fp", 8, info, {"x": 1}, 0, {"cam_floor_px": 0.3}, "se3")[0] == a[0]
+
+
+def test_force_and_keep_measurements_off(tmp_path: Path) -> None:
+    log = make_tiny_log(tmp_path, n_frames=5)
+    info = resolve(["orb_lk"])
+    opts = RunOptions(out_dir=tmp_path / "run", warmup_frames=0, progress=False,
+                      keep_measurements=False)
+    s = run_suite([log], info, {}, opts)
+    assert s.computed == 1 and not (tmp_path / "run" / "measurements").exists()
+    opts = RunOptions(out_dir=tmp_path / "run", warmup_frames=0, progress=False)
+    run_suite([log], info, {}, opts)  # reused: nothing stored either
+    s = run_suite([log], info, {"fusion": {"cam_floor_px": 0.9}}, opts)
+    assert s.computed == 1 and s.refused == 0  # nothing stored to re-fuse
+    s = run_suite([log], info, {"fusion": {"cam_floor_px": 0.5}}, opts)
+    assert s.refused == 1
+    forced = RunOptions(out_dir=tmp_path / "run", warmup_frames=0, progress=False, force=True)
+    s = run_suite([log], info, {"fusion": {"cam_floor_px": 0.7}}, forced)
+    assert s.computed == 1 and s.refused == 0
+
+
+def test_unreadable_measurements_are_computed_again(tmp_path: Path) -> None:
+    log = make_tiny_log(tmp_path, n_frames=5)
+    info = resolve(["orb_lk"])
+    opts = RunOptions(out_dir=tmp_path / "run", warmup_frames=0, progress=False)
+    run_suite([log], info, {}, opts)
+    (pkl,) = (tmp_path / "run" / "measurements").glob("*.pkl")
+    pkl.write_bytes(b"not a pickle")
+    assert ResultStore(tmp_path / "run").get_measurements(pkl.stem) is None
+    s = run_suite([log], info, {"fusion": {"cam_floor_px": 0.9}}, opts)
+    assert s.computed == 1 and s.refused == 0
