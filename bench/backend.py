@@ -10,7 +10,7 @@ Parameters are the ``fusion`` section of the configuration (``--set fusion.key=v
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +34,11 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # selector above all); methods without per-feature data fall back to eq. 17-18.
     "derotation": "exact",
     "altitude": "range",  # "range" (thesis: h = r) | "range_cos_tilt" (h = r cos(tilt))
+    # where the reading that scales the flow comes from: "range" (the log's range sensor),
+    # "mocap" (ground truth's distance to the floor along the range ray: NOT a deployable
+    # estimate, flagged in the results) or "state" (the filter's own prediction of that
+    # reading, its variance from P): for logs without a range sensor (EuRoC)
+    "height_source": "range",
     "range_model": "height",  # "height" (r = p_z / cos(tilt)) | "vz" (thesis eq. 23) | "off"
     # camera noise: "frontend" = the method's disp_px covariance (or sigma_px) carried
     # through eq. 16-18 with range and gyro noise (bench.fusion.noise); "fixed" = the
@@ -71,6 +76,7 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     "gating_recover_n": 10,
 }
 _CHOICES = {"derotation": ("thesis", "exact"), "altitude": ("range", "range_cos_tilt"),
+            "height_source": ("range", "mocap", "state"),
             "range_model": ("height", "vz", "off"), "cam_noise": ("frontend", "fixed"),
             "cam_time": ("interval", "instant")}
 _FROM_LOG = ("sigma_range_m", "gyro_noise_density", "accel_noise_density",
@@ -214,8 +220,10 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
           "n_no_range": 0, "n_range_updates": 0, "n_range_rejected": 0, "n_range_forced": 0,
           "n_exact": 0, "n_thesis": 0, "n_direct": 0, "n_cam_cov": 0, "n_cam_default": 0,
           "nis_cam_sum": 0.0, "nis_range_sum": 0.0, "n_cam_nis_out95": 0,
-          "n_range_nis_out95": 0, "sigma_cam_sum": 0.0}
+          "n_range_nis_out95": 0, "sigma_cam_sum": 0.0,
+          "height_from_groundtruth": int(c["height_source"] == "mocap")}
     gates = _Gates(c, st)
+    height = _HeightSource(log, c, tf, axis)
     prev_alt: tuple[float, float] | None = None  # (t_s, altitude) for the v_z model
     sigma_r = c["sigma_range_m"]
     geo_time = 0.0
@@ -258,8 +266,8 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
         R_b0_b1 = quat_to_R(ekf.acc_q)
         v_off = ekf.interval_mean_offset()
         ekf.reset_interval()
-        z, cov = _camera_measurement(m, ekf, c, cam, dt, w_body, R_b0_b1, rng_t, rng_v,
-                                     int(tf[k]), axis, st)
+        z, cov = _camera_measurement(m, ekf, c, cam, dt, w_body, R_b0_b1,
+                                     lambda k=k: height.reading(k, ekf), axis, st)
         geo_time += time.perf_counter() - g0
         if z is not None:
             # a flow measures the interval's mean velocity; v_camera_mps: the frame time
@@ -353,16 +361,75 @@ class _Gates:
             del runs[:-self.recover_n]
 
 
+#: The flag a result carries when its flow was scaled by ground truth (height_source=mocap).
+HEIGHT_MOCAP_FLAG = ("height_mocap: the flow was scaled by the ground-truth height "
+                     "(fusion.height_source=mocap): not a deployable estimate")
+
+
+def backend_flags(stats: Mapping[str, Any]) -> list[str]:
+    """Warnings from the fusion a result should carry into the tables."""
+    return [HEIGHT_MOCAP_FLAG] if stats.get("height_from_groundtruth") else []
+
+
+class _HeightSource:
+    """The reading ``r`` (m, along the range ray) and its 1-sigma that scale frame ``k``'s
+    flow, by ``fusion.height_source``:
+
+    * ``range``: the latest range reading at or before the frame (none older than
+      ``range_max_age_s``), ``sigma_range_m``;
+    * ``mocap``: the ground truth's distance to the floor ``z = ground_z_m`` along the
+      ray, ``(g_z - p_z) / (e_z . R a)`` at the frame time, 1-sigma the mocap's
+      ``sigma_pos_m``: what a perfect range sensor would read (an oracle);
+    * ``state``: the filter's prediction of that reading (the range model,
+      :func:`bench.fusion.models.range_height`), variance ``H P H^T``. Its correlation
+      with the state the update corrects is ignored (first order); without a range
+      update the height is IMU dead reckoning plus what the flow's scale feeds back.
+
+    ``None`` where there is no reading (no range, no ground truth, ray not on the floor).
+    """
+
+    def __init__(self, log: FlightLog, c: Mapping[str, Any], tf: np.ndarray,
+                 axis: np.ndarray) -> None:
+        self.src, self.c, self.tf, self.axis = c["height_source"], c, tf, axis
+        self.rng_t, self.rng_v = log.range.t_ns, log.range.values[:, 0]
+        if self.src == "mocap":
+            gt, ok = resample(log.groundtruth, tf)
+            cos = np.full(len(tf), np.nan)
+            pz = np.full(len(tf), np.nan)
+            cos[ok] = quat_to_R_batch(gt.q_world_body)[:, 2, :] @ axis
+            pz[ok] = gt.p_world_m[:, 2]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                r = (c["ground_z_m"] - pz) / cos
+            self.mocap_r = np.where(cos < -0.2, r, np.nan)  # as range_valid_geometry
+            self.mocap_sigma = float(log.calib.mocap.sigma_pos_m)
+
+    def reading(self, k: int, ekf: ErrorStateEKF) -> tuple[float, float] | None:
+        if self.src == "range":
+            t_ns = int(self.tf[k])
+            j = int(np.searchsorted(self.rng_t, t_ns, side="right")) - 1
+            if j < 0 or (t_ns - int(self.rng_t[j])) * 1e-9 > self.c["range_max_age_s"]:
+                return None
+            return float(self.rng_v[j]), float(self.c["sigma_range_m"])
+        if self.src == "mocap":
+            r = float(self.mocap_r[k])
+            return None if not np.isfinite(r) else (r, self.mocap_sigma)
+        if not models.range_valid_geometry(ekf, self.axis):
+            return None
+        hx, H = models.range_height(ekf, self.axis, self.c["ground_z_m"])
+        return float(hx[0]), float(np.sqrt(max((H @ ekf.P @ H.T)[0, 0], 0.0)))
+
+
 def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any], cam,
                         dt: float, w_body: np.ndarray, R_b0_b1: np.ndarray,
-                        rng_t: np.ndarray, rng_v: np.ndarray, t_ns: int, axis: np.ndarray,
+                        reading: Callable[[], tuple[float, float] | None], axis: np.ndarray,
                         st: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
     """``((2,) v_cam_mps, (2, 2) covariance m^2/s^2)`` of one frame, or ``(None, None)``.
 
     The covariance (``cam_noise = frontend``, docs/backend.md "Camera noise"): the
     method's ``cov_disp_px2`` (else ``diag(sigma_px^2)``) plus the floor
     ``cam_floor_px^2 I``, or ``cam_default_px^2 I`` for a method that reports neither,
-    carried through eq. 16-18 with the range and gyro noise; ``sigma_cam_mps^2 I`` for a
+    carried through eq. 16-18 with the height's (``reading``: ``(r, sigma_r)`` or None,
+    :class:`_HeightSource`) and gyro noise; ``sigma_cam_mps^2 I`` for a
     method that gives ``v_camera_mps`` or with ``cam_noise = fixed``.
     """
     if not m.valid:
@@ -373,12 +440,14 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
         z = np.asarray(m.v_camera_mps, dtype=float).reshape(2)
         st["n_direct"] += 1
     else:
-        j = int(np.searchsorted(rng_t, t_ns, side="right")) - 1
-        if j < 0 or (t_ns - int(rng_t[j])) * 1e-9 > c["range_max_age_s"]:
+        got = reading()
+        if got is None:
             st["n_no_range"] += 1
             return None, None
-        h = geometry.altitude(float(rng_v[j]), mode=c["altitude"], R_world_body=ekf.R,
-                              axis_body=axis)
+        r, sigma_r = got
+        h = geometry.altitude(r, mode=c["altitude"], R_world_body=ekf.R, axis_body=axis)
+        # the altitude scales with the reading: its sigma with it
+        sigma_h = sigma_r * (h / r if r else 1.0)
         z, how = geometry.measured_camera_velocity(
             calib=cam, dt_s=dt, h_m=h, w_body_radps=w_body, R_b0_b1=R_b0_b1,
             disp_px=m.disp_px, points_px=m.points_px, flow_px=m.flow_px,
@@ -395,7 +464,7 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
             if np.all(np.isfinite(z)):
                 cov = camera_velocity_cov(
                     z, h_m=float(h), dt_s=dt, fx=cam.fx, fy=cam.fy, cov_disp_px2=cov_d,
-                    sigma_h_m=c["sigma_range_m"], gyro_noise_density=c["gyro_noise_density"],
+                    sigma_h_m=sigma_h, gyro_noise_density=c["gyro_noise_density"],
                     R_camera_body=np.asarray(cam.R_body_camera, dtype=float).T,
                     floor_px=floor)
         elif m.sigma_px is not None:  # fixed: a reported sigma_px is used, as in v0.2
