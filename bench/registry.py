@@ -4,7 +4,9 @@ Sources, in order:
 
 * entry points of the group ``bench.methods`` (built-ins are the ones this distribution,
   ``ofbench``, declares; others are third-party plug-ins);
-* a dotted path ``package.module:ClassName`` given directly (``--methods``).
+* a dotted path ``package.module:ClassName`` given directly (``--methods``), importable
+  from the installed packages or from the current directory (as ``python -m`` would
+  find it; the ``bench`` console script's own ``sys.path`` starts at its ``bin/``).
 
 A plug-in whose import fails is listed as unavailable with the reason; it never breaks
 the others.
@@ -13,6 +15,8 @@ the others.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import Any
@@ -47,6 +51,17 @@ class MethodInfo:
         if self.cls is None:
             raise PluginError(f"method '{self.name}' is unavailable: {self.error}")
         return self.cls
+
+
+def cwd_on_path() -> None:
+    """Make modules of the current directory importable by dotted path.
+
+    Appended, not prepended: an installed package keeps precedence over a folder of the
+    same name that happens to be in the current directory.
+    """
+    cwd = os.getcwd()
+    if not any(p in ("", cwd) or (p and os.path.abspath(p) == cwd) for p in sys.path):
+        sys.path.append(cwd)
 
 
 def _import_target(target: str) -> type[VelocityEstimator]:
@@ -146,6 +161,7 @@ def resolve(specs: list[str] | tuple[str, ...]) -> list[MethodInfo]:
             if not item:
                 continue
             if ":" in item:
+                cwd_on_path()
                 info = _info(item, item, "path")
                 if info.cls is not None:
                     info.name = info.cls.name
