@@ -169,6 +169,8 @@ class PassTask:
     schedule: dict[int, int] | None = None
     #: A setup error found on the client (e.g. a count source that is not stored).
     error: str | None = None
+    #: key of the front-end's measurements (recorded in the result; not stored by workers)
+    mkey: str = ""
 
 
 Emitted = tuple[str, dict[str, Any], "dict[str, Any] | None"]
@@ -199,7 +201,8 @@ def run_pass(task: PassTask, source: list[Emitted] | None = None) -> list[Emitte
         return [_failed(task, f"log: worker {where}: {path} differs from the client's copy "
                               f"(content hash {fp} != {task.fingerprint})")]
     job = runner._Job(task.info, task.trial, task.key, task.params,
-                      count_source=task.count_source, schedule=task.schedule, error=task.error)
+                      count_source=task.count_source, schedule=task.schedule, error=task.error,
+                      mkey=task.mkey)
     if source is not None:  # the count source computed in this run
         name = task.count_source[0]
         param = f"{task.info.name}.{task.info.load().count_source_key}"
@@ -282,7 +285,7 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                                   "status": "failed", "error": f"log: {exc}"})
             continue
         n_frames = len(log) if opts.max_frames is None else min(len(log), opts.max_frames)
-        logrec = runner._log_record(log_path, log, n_frames)
+        logrec = runner._log_record(log_path, log, n_frames, fp)
 
         def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int,
                    *extra: Any) -> tuple[str, str]:
@@ -299,8 +302,8 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                     continue
                 source = runner._count_source(info, params[info.name], methods, overrides,
                                               key_of)
-                _, key = key_of(info, params[info.name], trial,
-                                *(("counts", source[2]) if source else ()))
+                mkey, key = key_of(info, params[info.name], trial,
+                                   *(("counts", source[2]) if source else ()))
                 p.keys.append(key)
                 prev = store.get(key)
                 if prev is not None and prev.get("status") == "ok" and not opts.force:
@@ -310,7 +313,7 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                     continue
                 task = PassTask(str(log_path), fp, n_frames, info, trial, key,
                                 params[info.name], base(info, trial, logrec), fconf,
-                                worker_opts, threads, count_source=source)
+                                worker_opts, threads, count_source=source, mkey=mkey)
                 if source:
                     matched.append(task)
                 else:

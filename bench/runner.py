@@ -283,11 +283,15 @@ def _features_summary(ms: Sequence[Measurement]) -> dict[str, float]:
             "valid_frac": float(np.mean([m.valid for m in ms]))}
 
 
-def _log_record(path: Path, log: FlightLog | None, n_frames: int | None) -> dict[str, Any]:
+def _log_record(path: Path, log: FlightLog | None, n_frames: int | None,
+                fingerprint: str | None = None) -> dict[str, Any]:
     meta = log.meta if log is not None else {}
-    return {"name": meta.get("name", path.name), "path": str(path),
-            "tags": _log_tags(meta),
-            "n_frames": n_frames}
+    rec = {"name": meta.get("name", path.name), "path": str(path),
+           "tags": _log_tags(meta),
+           "n_frames": n_frames}
+    if fingerprint is not None:  # the log's content hash (merging, re-fusing elsewhere)
+        rec["fingerprint"] = fingerprint
+    return rec
 
 
 def run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrides,
@@ -349,7 +353,7 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                                "status": "failed", "error": f"log: {exc}"})
             continue
         n_frames = len(log) if opts.max_frames is None else min(len(log), opts.max_frames)
-        logrec = _log_record(log_path, log, n_frames)
+        logrec = _log_record(log_path, log, n_frames, fp)
 
         def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int,
                    *extra: Any) -> tuple[str, str]:
@@ -467,6 +471,8 @@ def _finish_jobs(jobs: list[_Job], log: FlightLog, fconf: Mapping[str, Any], opt
                 except OSError as exc:  # a cache; the result itself is still written
                     log_.warning("measurements of %s not stored: %s", job.info.name, exc)
         res["fused_by"] = {k: opts.machine.get(k) for k in ("git_commit", "date", "host")}
+        if job.mkey:
+            res["mkey"] = job.mkey  # the stored measurements it was fused from
         if job.count_source is not None:
             res["method"]["count_source"] = {"method": job.count_source[0],
                                              "key": job.count_source[1]}
@@ -624,3 +630,102 @@ def check_methods(methods: Sequence[MethodInfo]) -> None:
     """Refuse an empty method list (a user mistake)."""
     if not methods:
         raise BenchError("no methods selected")
+
+
+def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
+           methods: Sequence[str] | None = None,
+           on_result: Callable[[dict[str, Any]], None] | None = None) -> RunSummary:
+    """Fuse a run's stored front-end measurements again, with this back-end's code and
+    ``overrides["fusion"]``, into ``opts.out_dir``; no front-end runs.
+
+    Every ok result of ``src_dir`` (of ``methods``, if given) whose measurements are
+    stored becomes a result fused and scored anew. It keeps the front-end pass's
+    identity, machine and timing, and names this run in ``fused_by``; so the same
+    measurements can be compared under two back-ends, or a front-end run made at one
+    commit fused with the back-end of another. A result with no stored measurements, or
+    whose log changed since it was measured (content hash), becomes a failed result.
+    """
+    import dataclasses
+
+    from bench.errors import ParameterError
+    from bench.registry import MethodInfo
+
+    extra = sorted(set(overrides) - {"fusion"})
+    if extra:
+        raise ParameterError(f"re-fusing takes fusion.* settings only, not {extra[0]}.*: a "
+                             "front-end setting needs `bench run`")
+    src = ResultStore(src_dir)
+    if not (Path(src_dir) / "results").is_dir():
+        raise BenchError(f"{src_dir}: no results to re-fuse (not a run directory)")
+    store = ResultStore(opts.out_dir)
+    fconf = fusion_conf(overrides)
+    summary = RunSummary(run_dir=opts.out_dir)
+    wanted = None if methods is None else set(methods)
+    todo = [r for r in src.all() if r.get("status") == "ok" and r.get("mode") != "realtime"
+            and (wanted is None or r["method"]["name"] in wanted)]
+    if not todo:
+        raise BenchError(f"{src_dir}: no ok results to re-fuse")
+    # new key of each source result, so a control's count source points into the new run
+    new_key = {r["key"]: stable_hash([r["mkey"], fusion_version(), fconf, opts.align])
+               for r in todo if r.get("mkey")}
+
+    def emit(key: str, result: dict[str, Any], series: dict | None = None) -> None:
+        store.put(key, result, series)
+        if result["status"] != "ok":
+            summary.failed.append(f"{result['log']['name']} / {result['method']['name']}: "
+                                  f"{result.get('error')}")
+        if on_result is not None:
+            on_result({**result, "key": key})
+
+    by_log: dict[str, list[dict[str, Any]]] = {}
+    for r in todo:
+        by_log.setdefault(r["log"]["path"], []).append(r)
+    for path, rs in by_log.items():
+        log, fp, log_error = None, None, None
+        try:
+            log = open_log(Path(path))
+            fp = log_fingerprint(Path(path))
+        except (LogError, OSError) as exc:
+            log_error = f"log: {exc}"
+        for r in rs:
+            old_fp = r["log"].get("fingerprint")
+            key = new_key.get(r["key"]) or stable_hash(["refuse-missing", r["key"], fconf])
+            prev = store.get(key)
+            if prev is not None and prev.get("status") == "ok" and not opts.force:
+                summary.reused += 1
+                continue
+            m = r["method"]
+            base = {"log": r["log"], "trial": r.get("trial", 0), "fusion": fconf,
+                    "align": opts.align, "refused_from": {"run": str(src_dir), "key": r["key"]},
+                    "method": {k: m[k] for k in ("name", "origin", "target", "params")
+                               if k in m}}
+            rec = src.get_measurements(r["mkey"]) if r.get("mkey") else None
+            error = log_error
+            if error is None and old_fp is not None and old_fp != fp:
+                error = (f"log: {path} changed since it was measured (content hash {fp} != "
+                         f"{old_fp})")
+            if error is None and rec is None:
+                error = (f"no stored measurements for {r['key']} in {src_dir} (measured "
+                         "before they were stored, or with --executor dask): run it again "
+                         "with `bench run`")
+            if error is not None:
+                emit(key, {**base, "machine": r.get("machine", {}), "status": "failed",
+                           "error": error})
+                continue
+            info = MethodInfo(name=m["name"], target=m.get("target", ""),
+                              origin=m.get("origin", ""))
+            cs = m.get("count_source")
+            job = _Job(info, base["trial"], key, m.get("params", {}), mkey=r["mkey"],
+                       stored=rec,
+                       count_source=None if cs is None else
+                       (cs["method"], new_key.get(cs["key"], cs["key"]), ""))
+            _finish_jobs([job], log, fconf, dataclasses.replace(opts, progress=False), emit,
+                         lambda _j, base=base: copy_result_base(base), summary)
+    return summary
+
+
+def copy_result_base(base: Mapping[str, Any]) -> dict[str, Any]:
+    """A deep copy of a result's base fields (each result owns its dicts)."""
+    import copy
+
+    return copy.deepcopy(dict(base))

@@ -113,3 +113,32 @@ def test_unreadable_measurements_are_computed_again(tmp_path: Path) -> None:
     assert ResultStore(tmp_path / "run").get_measurements(pkl.stem) is None
     s = run_suite([log], info, {"fusion": {"cam_floor_px": 0.9}}, opts)
     assert s.computed == 1 and s.refused == 0
+
+
+def test_bench_refuse_fuses_another_runs_measurements(tmp_path: Path, capsys) -> None:
+    """`bench refuse SRC --out DST --set fusion...`: every result of SRC fused again from
+    its stored measurements, equal to a fresh run with those settings; count sources
+    point into DST; a missing measurement file is a recorded failure, not a crash."""
+    log = make_tiny_log(tmp_path, n_frames=8)
+    src, dst, fresh = tmp_path / "src", tmp_path / "dst", tmp_path / "fresh"
+    methods = ["--methods", "orb_lk,sel_random,sel_mineig", "--suite", str(log)]
+    assert main(["run", *methods, "--out", str(src), *COMMON]) == 0
+    setting = ["--set", "fusion.cam_floor_px=0.9"]
+    assert main(["refuse", str(src), "--out", str(dst), *setting]) == 0
+    assert "3 re-fused" in capsys.readouterr().err
+    assert main(["run", *methods, "--out", str(fresh), *COMMON, *setting]) == 0
+    got, want = _ok(dst), _ok(fresh)
+    assert set(got) == set(want)
+    for k in want:
+        assert got[k]["key"] == want[k]["key"]  # the same key as `bench run` computes
+        assert got[k]["metrics"] == want[k]["metrics"]
+        assert got[k]["refused_from"]["run"] == str(src)
+    cs = got[("sel_mineig", 0)]["method"]["count_source"]
+    assert cs == {"method": "sel_random", "key": got[("sel_random", 0)]["key"]}
+    assert main(["refuse", str(src), "--out", str(dst), *setting]) == 0  # all reused
+    assert "0 re-fused, 3 reused" in capsys.readouterr().err
+    for p in (src / "measurements").glob("*.pkl"):
+        p.unlink()
+    code = main(["refuse", str(src), "--out", str(tmp_path / "dst2"), *setting])
+    assert code == 3 and "no stored measurements" in capsys.readouterr().err
+    assert main(["refuse", str(src), "--out", str(dst), "--set", "orb_lk.n_features=9"]) == 1

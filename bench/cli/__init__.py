@@ -26,6 +26,7 @@ COMMANDS = (
     "bench.cli.check_cmd",
     "bench.cli.report_cmd",
     "bench.cli.export_cmd",
+    "bench.cli.refuse_cmd",
     "bench.cli.perf_cmd",
     "bench.cli.import_cmd",
 )
