@@ -1,4 +1,5 @@
-"""Cross-log figures: lighting (thesis Fig. 22), commanded speed (Fig. 23), computation
+"""Cross-log figures: lighting (thesis Fig. 22), speed (Fig. 23; commanded, or for imported
+logs the measured mean speed), computation
 time and rate per trajectory (Fig. 28) and the accuracy-vs-latency Pareto plot."""
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import pandas as pd
 
 from bench.report.data import POS_KEYS, VEL_KEYS, RunData, method_label, trajectory_info
 from bench.report.figures import FigureSkipped, color, log_axis, new_figure, not_shown, save
-from bench.report.tables import MIN_HZ
+from bench.report.tables import MEASURED, MIN_HZ, with_speed
 
 
 def per_log(run: RunData, cols: list[str]) -> pd.DataFrame:
@@ -20,8 +21,8 @@ def per_log(run: RunData, cols: list[str]) -> pd.DataFrame:
     cols = [c for c in cols if c in d]
     if d.empty or not cols:
         raise FigureSkipped("no successful results with the needed metrics")
-    tag_cols = [c for c in ("trajectory", "speed_mps", "lighting", "camera_hz", "phenomena")
-                if c in d]
+    tag_cols = [c for c in ("trajectory", "speed_mps", "lighting", "camera_hz", "phenomena",
+                            "log_path") if c in d]
     tags = d.groupby(["log", "method"])[tag_cols].first()
     vals = d.groupby(["log", "method"])[cols].mean()
     return tags.join(vals).reset_index()
@@ -68,30 +69,33 @@ def fig_lighting(run: RunData, out_dir: Path) -> list[Path]:
 
 
 def fig_speed(run: RunData, out_dir: Path) -> list[Path]:
-    """Position and velocity RMSE vs commanded speed per method (Fig. 23), normal light."""
+    """Position and velocity RMSE vs speed per method (Fig. 23), normal light: the
+    commanded speed, or for imported logs the measured mean speed (one point per log)."""
     mets = _metric_cols(run)
     d = per_log(run, [c for c, _ in mets])
     if (d["lighting"] == "normal").any():
         d = d[d["lighting"] == "normal"]
-    speeds = sorted(d["speed_mps"].dropna().unique())
+    d, what = with_speed(d)
+    speeds = sorted(d["speed"].dropna().unique())
     if len(speeds) < 2:
-        raise FigureSkipped("the run has one commanded speed only")
+        raise FigureSkipped(f"the run has one {what} only")
     methods = run.methods(d)
     with new_figure(figsize=(4.2 * len(mets) + 1, 3.8)) as fig:
         axs = fig.subplots(1, len(mets), squeeze=False)[0]
         for ax, (col, label) in zip(axs, mets, strict=True):
             for m in methods:
-                g = d[d["method"] == m].groupby("speed_mps")[col]
+                g = d[d["method"] == m].groupby("speed")[col]
                 mean, std = g.mean(), g.std()
                 ax.errorbar(mean.index, mean.values, yerr=std.values, marker="o", capsize=3,
                             color=color(m, methods), label=method_label(m))
-            ax.set_xticks(speeds)
-            ax.set_xlabel("commanded speed (m/s)")
+            if what != MEASURED:  # measured speeds are continuous: automatic ticks
+                ax.set_xticks(speeds)
+            ax.set_xlabel(f"{what} (m/s)")
             ax.set_ylabel(label)
             ax.set_ylim(bottom=0)
         axs[0].legend()
         trajs = ", ".join(trajectory_info(t)[1] for t in run.trajectories(d))
-        fig.suptitle(f"RMSE vs commanded speed (mean over {trajs}; bars = std across logs)"
+        fig.suptitle(f"RMSE vs {what} (mean over {trajs}; bars = std across logs)"
                      + not_shown(run, None, methods))
         return save(fig, out_dir, "speed")
 

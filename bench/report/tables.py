@@ -9,8 +9,11 @@ only partly shows its value with a footnote saying so. With several trials, cell
 
 from __future__ import annotations
 
+import functools
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -155,11 +158,42 @@ def _align_caption(run: RunData, pos_desc: str) -> str:
             "('none' = known initial pose, the thesis's setting).")
 
 
+#: Speed labels: a generated flight's commanded speed (meta ``speed_mps``), and an
+#: imported recording's mean planar ground-truth speed (meta ``speed_measured_mps``,
+#: written by the importers; a recording has no commanded speed).
+COMMANDED, MEASURED = "commanded speed", "mean speed (measured)"
+
+
+@functools.lru_cache(maxsize=1024)
+def _measured_speed(log_path: str) -> float:
+    """``speed_measured_mps`` of the log's ``meta.json`` at its recorded path, or NaN."""
+    try:
+        v = json.loads((Path(log_path) / "meta.json").read_text()).get("speed_measured_mps")
+        return float(v) if v is not None else float("nan")
+    except (OSError, ValueError, TypeError, AttributeError):
+        return float("nan")
+
+
+def with_speed(d: pd.DataFrame) -> tuple[pd.DataFrame, str]:
+    """``d`` with a ``speed`` column (m/s) and what it is (:data:`COMMANDED` or :data:`MEASURED`).
+
+    The commanded speed where the logs have one (generated flights); otherwise, for
+    imported logs, the measured mean speed read from their ``meta.json``. The two are
+    never mixed on one axis: with any commanded speed, logs without one have none here.
+    """
+    if d["speed_mps"].notna().any() or "log_path" not in d:
+        return d.assign(speed=d["speed_mps"]), COMMANDED
+    paths = d["log_path"].astype(str)
+    return d.assign(speed=[_measured_speed(p) for p in paths]), MEASURED
+
+
 def _log_condition(run: RunData, log: str) -> str:
     r = run.accuracy[run.accuracy["log"] == log].iloc[0]
     parts = [f"log {log}"]
     if pd.notna(r.get("speed_mps")):
         parts.append(f"{r['speed_mps']:.2f} m/s commanded")
+    elif np.isfinite(measured := _measured_speed(str(r.get("log_path")))):
+        parts.append(f"{measured:.2f} m/s {MEASURED}")
     if isinstance(r.get("lighting"), str):
         parts.append(f"{r['lighting']} light")
     if isinstance(r.get("scene"), str):
@@ -277,26 +311,35 @@ def _by_condition(run: RunData, d: pd.DataFrame, cond: str, values: Sequence,
 
 
 def _cond_label(cond: str, v: object) -> str:
-    return f"@ {float(v):.1f} m/s" if cond == "speed_mps" else str(v)
+    return f"@ {float(v):.1f} m/s" if cond in ("speed_mps", "speed") else str(v)
 
 
 def robustness_tables(run: RunData) -> list[Table]:
-    """Position/velocity RMSE by commanded speed and by lighting (skipped if only one)."""
+    """Position/velocity RMSE by speed (commanded; imported logs: measured mean speed,
+    to 0.1 m/s) and by lighting (each skipped if only one value)."""
     pos = run.first_key(POS_KEYS) or POS_KEYS[-1]
     vel = run.first_key(VEL_KEYS) or VEL_KEYS[0]
     metrics = [("Pos. RMSE", pos[0], "m"), ("Vel. RMSE", vel[0], "m/s")]
     d = run.accuracy
     out = []
-    speeds = sorted(d["speed_mps"].dropna().unique())
+    ds, what = with_speed(d)
+    if what == MEASURED:  # continuous: grouped to 0.1 m/s, as the column labels print
+        ds = ds.assign(speed=ds["speed"].round(1))
+    speeds = sorted(ds["speed"].dropna().unique())
     if len(speeds) > 1:
-        ds = d[d["lighting"] == "normal"] if (d["lighting"] == "normal").any() else d
-        trajs = ", ".join(run.trajectories(ds))
-        cap = [f"Mean over the logs at each commanded speed (trajectories: {trajs}; "
-               f"{'normal light' if ds is not d else 'all lighting'}); each log's value is "
+        normal = ds["lighting"] == "normal"
+        ds_l = ds[normal] if normal.any() else ds
+        trajs = ", ".join(run.trajectories(ds_l))
+        cap = [f"Mean over the logs at each {what} (trajectories: {trajs}; "
+               f"{'normal light' if normal.any() else 'all lighting'}); each log's value is "
                "its trial mean; ± is the sample std across those logs.",
                f"Pos. RMSE: {pos[1]}; Vel. RMSE: {vel[1]}; alignment: {run.aligns()}."]
-        out.append(_by_condition(run, ds, "speed_mps", speeds, metrics,
-                                 "Robustness to commanded speed", "robustness_speed", cap))
+        if what == MEASURED:
+            cap.append("Imported logs have no commanded speed: the speed is the mean planar "
+                       "ground-truth speed over the kept frames (meta speed_measured_mps), "
+                       "rounded to 0.1 m/s.")
+        out.append(_by_condition(run, ds_l, "speed", speeds, metrics,
+                                 f"Robustness to {what}", "robustness_speed", cap))
     lights = sorted(d["lighting"].dropna().unique(), key=lambda s: (s != "normal", s))
     if len(lights) > 1:
         # Like for like: only (trajectory, speed) pairs flown under every lighting level.
