@@ -273,6 +273,8 @@ def flatten_result(r: Mapping[str, Any]) -> dict[str, Any]:
     m = r.get("machine", {})
     for k in ("git_commit", "cpu", "threads", "date"):
         row[k] = m.get(k)
+    # the back-end's commit where it differs from the front-end pass's (`bench refuse`)
+    row["fused_commit"] = (r.get("fused_by") or {}).get("git_commit") or m.get("git_commit")
     row["versions"] = json.dumps(m.get("versions", {}), sort_keys=True)
     row["key"] = r.get("key")
     return row

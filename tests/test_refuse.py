@@ -142,3 +142,23 @@ def test_bench_refuse_fuses_another_runs_measurements(tmp_path: Path, capsys) ->
     code = main(["refuse", str(src), "--out", str(tmp_path / "dst2"), *setting])
     assert code == 3 and "no stored measurements" in capsys.readouterr().err
     assert main(["refuse", str(src), "--out", str(dst), "--set", "orb_lk.n_features=9"]) == 1
+
+
+def test_block_header_names_the_fusing_commit(tmp_path: Path) -> None:
+    """A generated block names the back-end's commit where it differs from the
+    front-end's (results re-fused at another commit)."""
+    from bench.report.data import load_run
+    from bench.report.snippet import summary_markdown
+
+    log = make_tiny_log(tmp_path, n_frames=5)
+    run = tmp_path / "run"
+    opts = RunOptions(out_dir=run, warmup_frames=0, progress=False,
+                      machine={"git_commit": "aaaa"})
+    run_suite([log], resolve(["orb_lk"]), {}, opts)
+    assert "fused at" not in summary_markdown(load_run(run), "RUN")
+    (p,) = (run / "results").glob("*.json")
+    r = json.loads(p.read_text())
+    r["fused_by"]["git_commit"] = "bbbb"
+    p.write_text(json.dumps(r))
+    head = summary_markdown(load_run(run), "RUN").splitlines()[0]
+    assert "commit aaaa; fused at commit bbbb;" in head
