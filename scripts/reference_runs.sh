@@ -13,23 +13,27 @@ BENCH=${BENCH:-.venv/bin/bench}
 SUITES=("$@")
 [ ${#SUITES[@]} -eq 0 ] && SUITES=(default hard)
 CONTROLS=sel_random,sel_response,sel_mineig,sel_grid,sel_oracle
+# Cheap baselines run everywhere; superpoint (about 0.4 s/frame here) and rlof only on the
+# default suite, where `--methods all` is the main job.
+BASELINES=orb_lk,fpc,shitomasi_lk,px4flow,dis
 for suite in "${SUITES[@]}"; do
     out=reports/$suite
-    if [ "$suite" = thesis ]; then
-        # The selection question, with fpc (1 ms/frame) for scale; no superpoint (24 logs).
-        "$BENCH" run --methods orb_lk,fpc,ours,$CONTROLS --suite "$suite" --out "$out" \
-            --no-progress --no-report || [ $? -eq 3 ]
-    elif [ "$suite" = hard ]; then
-        # No superpoint: at 30-120 Hz it alone would take most of the run on 2 cores.
-        "$BENCH" run --methods orb_lk,fpc,ours,$CONTROLS --suite "$suite" --out "$out" \
-            --no-progress --no-report || [ $? -eq 3 ]
-    else
+    if [ "$suite" = default ]; then
         "$BENCH" run --methods all --suite "$suite" --out "$out" --no-progress --no-report \
             || [ $? -eq 3 ]
+    else
+        # thesis: the selection question on 24 logs; hard: 30-120 Hz, where superpoint
+        # alone would take most of the run on 2 cores.
+        "$BENCH" run --methods $BASELINES,ours,$CONTROLS --suite "$suite" --out "$out" \
+            --no-progress --no-report || [ $? -eq 3 ]
     fi
-    # sel_random's seed is the trial: three trials give the spread the verdicts use.
-    "$BENCH" run --methods sel_random --trials 3 --suite "$suite" --out "$out" \
+    # The spread the selection verdicts use: ours over its 3 training seeds (trial i runs
+    # seed i), sel_random over 3 seeds (its trial); the other controls match ours' trial 0.
+    "$BENCH" run --methods ours,sel_random --trials 3 --suite "$suite" --out "$out" \
         --no-progress --no-report || [ $? -eq 3 ]
+    # Fusion settings or code changed since the front-ends ran? Fuse their stored
+    # measurements again instead of rerunning them:
+    #   bench refuse reports/$suite --out reports/$suite-fused  (then copy from there)
     mkdir -p "reports/reference/$suite/results"
     rm -f "reports/reference/$suite/results/"*.json
     cp "$out"/results/*.json "reports/reference/$suite/results/"
