@@ -22,7 +22,7 @@ from bench.errors import BenchError, ParameterError
 from bench.estimator import Measurement, merge_conf
 from bench.fusion import models
 from bench.fusion.eskf import ErrorStateEKF, ImuNoise, quat_to_R, quat_to_R_batch
-from bench.fusion.noise import camera_velocity_cov
+from bench.fusion.noise import camera_velocity_cov, mean_flow_pull_px
 from bench.logio import FlightLog
 from bench.metrics import resample
 from bench.trajectory import Trajectory
@@ -55,6 +55,20 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # disp_px 1-sigma (px) for a method that reports neither covariance nor sigma_px:
     # 0.6 px, v0.2's 0.05 m/s at 1 m, 30 Hz, f = 400 px (not calibrated, docs/backend.md)
     "cam_default_px": 0.6,
+    # add the pull of the features that disagree with the rest (a moving object, clutter,
+    # a shadow) on the mean flow, p p^T, to a method's disp_px covariance, from its
+    # per-feature data (bench.fusion.noise.mean_flow_pull_px): the robust spread leaves
+    # those features out, the mean (eq. 15) does not
+    "cam_outlier_pull": True,
+    # correlation c between two tracked features' flow errors (a shared LK bias, blur,
+    # the flat-floor model): the mean of N flows then has variance
+    # S ((1 - c) / N + c), not S / N; applied to a cov_disp_px2 of n_tracked features
+    # (calibrated on the train suite against the truth, docs/backend.md)
+    "cam_feature_corr": 0.0,
+    # lag-1 autocorrelation rho of the flow error from frame to frame: a filter that
+    # averages K frames sees the variance (1 + rho) / (1 - rho) / K, not 1 / K, so the
+    # displacement covariance is inflated by that factor (calibrated on the train suite)
+    "cam_time_corr": 0.0,
     "sigma_cam_mps": 0.05,  # camera velocity 1-sigma: v_camera_mps methods, cam_noise=fixed
     "sigma_range_m": None,  # None: the log's RangeSpec.sigma_m
     "gyro_noise_density": None,  # None: the log's ImuSpec values (rad/s/sqrt(Hz), ...)
@@ -99,6 +113,7 @@ class BackendResult:
         stats: counts (updates, rejections, fallbacks) and timings.
         cov_camera_mps2: ``(F, 2, 2)`` covariance of ``v_camera_mps`` used in the update,
             NaN where no measurement was fused.
+        h_m: ``(F,)`` the altitude that scaled each frame's flow (eq. 16), NaN where none.
     """
 
     t_ns: np.ndarray
@@ -110,6 +125,7 @@ class BackendResult:
     ekf_time_s: float
     stats: dict = field(default_factory=dict)
     cov_camera_mps2: np.ndarray | None = None
+    h_m: np.ndarray | None = None
 
 
 def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
@@ -140,6 +156,9 @@ def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
     for key in ("cam_floor_px", "cam_default_px"):
         if c[key] < 0:
             raise ParameterError(f"fusion.{key} must be >= 0, got {c[key]}")
+    for key in ("cam_feature_corr", "cam_time_corr"):
+        if not 0.0 <= c[key] < 1.0:
+            raise ParameterError(f"fusion.{key} must lie in [0, 1), got {c[key]}")
     c["noise_source"] = {k: ("conf" if (conf or {}).get(k) is not None else "log")
                          for k in _FROM_LOG}
     return c
@@ -212,6 +231,7 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
 
     v_cam_out = np.full((F, 2), np.nan)
     cov_out = np.full((F, 2, 2), np.nan)
+    h_out = np.full(F, np.nan)
     v_world_out = np.full((F, 3), np.nan)
     p_out, v_out, q_out = np.zeros((F, 3)), np.zeros((F, 3)), np.zeros((F, 4))
     P_out = np.zeros((F, 15, 15))
@@ -267,7 +287,8 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
         v_off = ekf.interval_mean_offset()
         ekf.reset_interval()
         z, cov = _camera_measurement(m, ekf, c, cam, dt, w_body, R_b0_b1,
-                                     lambda k=k: height.reading(k, ekf), axis, st)
+                                     lambda k=k: height.reading(k, ekf), axis, st,
+                                     h_out, k)
         geo_time += time.perf_counter() - g0
         if z is not None:
             # a flow measures the interval's mean velocity; v_camera_mps: the frame time
@@ -294,7 +315,7 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
     est = Trajectory(tf.copy(), p_out, q_out, v_out)
     return BackendResult(t_ns=tf.copy(), v_camera_mps=v_cam_out, v_world_meas_mps=v_world_out,
                          estimate=est, P=P_out, conf=c, ekf_time_s=total - geo_time, stats=st,
-                         cov_camera_mps2=cov_out)
+                         cov_camera_mps2=cov_out, h_m=h_out)
 
 
 #: Error-state block a sensor's recovery re-opens: camera -> velocity, range -> position.
@@ -422,12 +443,16 @@ class _HeightSource:
 def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any], cam,
                         dt: float, w_body: np.ndarray, R_b0_b1: np.ndarray,
                         reading: Callable[[], tuple[float, float] | None], axis: np.ndarray,
-                        st: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
+                        st: dict, h_out: np.ndarray, k: int
+                        ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """``((2,) v_cam_mps, (2, 2) covariance m^2/s^2)`` of one frame, or ``(None, None)``.
 
     The covariance (``cam_noise = frontend``, docs/backend.md "Camera noise"): the
-    method's ``cov_disp_px2`` (else ``diag(sigma_px^2)``) plus the floor
-    ``cam_floor_px^2 I``, or ``cam_default_px^2 I`` for a method that reports neither,
+    method's ``cov_disp_px2`` times :func:`feature_corr_factor` of its ``n_tracked``
+    (else ``diag(sigma_px^2)``) plus the outliers' pull ``p p^T`` where the method gives
+    per-feature data (``cam_outlier_pull``), plus the floor ``cam_floor_px^2 I``, or
+    ``cam_default_px^2 I`` for a method that reports neither, all times
+    :func:`time_corr_factor`,
     carried through eq. 16-18 with the height's (``reading``: ``(r, sigma_r)`` or None,
     :class:`_HeightSource`) and gyro noise; ``sigma_cam_mps^2 I`` for a
     method that gives ``v_camera_mps`` or with ``cam_noise = fixed``.
@@ -446,6 +471,7 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
             return None, None
         r, sigma_r = got
         h = geometry.altitude(r, mode=c["altitude"], R_world_body=ekf.R, axis_body=axis)
+        h_out[k] = h
         # the altitude scales with the reading: its sigma with it
         sigma_h = sigma_r * (h / r if r else 1.0)
         z, how = geometry.measured_camera_velocity(
@@ -461,12 +487,18 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
             else:
                 st["n_cam_cov"] += 1
                 floor = c["cam_floor_px"]
+                if m.cov_disp_px2 is not None and m.n_tracked > 1:
+                    cov_d = cov_d * feature_corr_factor(m.n_tracked, c["cam_feature_corr"])
+                if c["cam_outlier_pull"] and m.points_px is not None and m.flow_px is not None:
+                    p = mean_flow_pull_px(m.points_px, m.flow_px)
+                    cov_d = cov_d + np.outer(p, p)
+            g = time_corr_factor(c["cam_time_corr"])
             if np.all(np.isfinite(z)):
                 cov = camera_velocity_cov(
-                    z, h_m=float(h), dt_s=dt, fx=cam.fx, fy=cam.fy, cov_disp_px2=cov_d,
+                    z, h_m=float(h), dt_s=dt, fx=cam.fx, fy=cam.fy, cov_disp_px2=g * cov_d,
                     sigma_h_m=sigma_h, gyro_noise_density=c["gyro_noise_density"],
                     R_camera_body=np.asarray(cam.R_body_camera, dtype=float).T,
-                    floor_px=floor)
+                    floor_px=np.sqrt(g) * floor)
         elif m.sigma_px is not None:  # fixed: a reported sigma_px is used, as in v0.2
             sp = np.broadcast_to(np.asarray(m.sigma_px, dtype=float).reshape(-1), (2,))
             if np.all(np.isfinite(sp)) and np.all(sp > 0):
@@ -475,6 +507,18 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
         st["n_cam_invalid"] += 1
         return None, None
     return z, cov
+
+
+def feature_corr_factor(n: int, corr: float) -> float:
+    """``Var(mean of n) / (S / n) = 1 - c + c n`` for ``n`` errors of covariance ``S``
+    with pairwise correlation ``c`` (``c = 0``: independent, 1; ``c = 1``: one error)."""
+    return 1.0 - corr + corr * n
+
+
+def time_corr_factor(rho: float) -> float:
+    """``(1 + rho) / (1 - rho)``: the variance of a long average of an AR(1) error of
+    lag-1 autocorrelation ``rho`` against that of white noise of the same variance."""
+    return (1.0 + rho) / (1.0 - rho)
 
 
 def _disp_cov(m: Measurement) -> np.ndarray | None:

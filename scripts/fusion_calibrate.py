@@ -72,8 +72,18 @@ def measure(args: argparse.Namespace) -> int:
         paths = [p for p in paths if any(q in Path(p).name for q in pats)]
     if args.reverse:  # a second process from the other end (both skip stored results)
         paths = paths[::-1]
+    from bench.machine import git_commit
+
     out = Path(args.out) / suite_name(args.suite)
     out.mkdir(parents=True, exist_ok=True)
+    manifest = out / "manifest.json"  # what the stored measurements came from
+    if not manifest.is_file() or args.force:
+        manifest.write_text(json.dumps({"commit": git_commit(), "methods": args.methods,
+                                        "conf": args.conf or []}, indent=1))
+    method_conf: dict[str, dict[str, Any]] = {}
+    for key, value in _overrides(args.conf).items():  # METHOD.KEY=VALUE
+        meth, _, k = key.partition(".")
+        method_conf.setdefault(meth, {})[k] = value
     for path in paths:
         log = open_log(path)
         n = len(log) if args.max_frames is None else min(len(log), args.max_frames)
@@ -81,7 +91,8 @@ def measure(args: argparse.Namespace) -> int:
             dest = out / f"{log.name}__{info.name}.pkl"
             if dest.is_file() and not args.force:
                 continue
-            conf = {"cov_k": 1.0} if info.name == "fpc" else {}
+            conf = {**({"cov_k": 1.0} if info.name == "fpc" else {}),
+                    **method_conf.get(info.name, {})}
             est = info.load()(conf)
             est.reset(log.calib.camera)
             ms = [_strip(est.process(fr)) for fr in log.iter_frames(stop=n)]
@@ -110,17 +121,122 @@ def _adjusted(rec: Mapping[str, Any], *, fpc_k: float | None,
     return ms
 
 
+def _consistency(res: Any, log: Any) -> dict[str, Any]:
+    """Where a result's inconsistency sits: NEES per state block (p, v, attitude; 3 dof
+    each, mean and median over frames), and the raw measurement's own consistency
+    against the truth: ``e = z - z_true`` (planar camera velocity; the truth is the
+    frame interval's mean, the trapezoid of the ground-truth velocity),
+    ``e^T R_cam^-1 e`` (expected 2), the part of it that is a bias (``mean(e)`` against
+    the mean ``R_cam``), the lag-1 autocorrelation of ``e / sigma`` (white: 0), and
+    the RMS of ``e`` against the RMS sigma."""
+    from bench.fusion.eskf import quat_to_R_batch
+    from bench.metrics import attitude_error, nees, resample
+
+    est = res.estimate
+    gt, ok = resample(log.groundtruth, est.t_ns)
+    out: dict[str, Any] = {}
+    P = res.P[ok]
+    errs = {"p": gt.p_world_m - est.p_world_m[ok], "v": gt.v_world_mps - est.v_world_mps[ok],
+            "att": attitude_error(est.q_world_body[ok], gt.q_world_body)}
+    for i, (name, e) in enumerate(errs.items()):
+        n = nees(e, P[:, 3 * i:3 * i + 3, 3 * i:3 * i + 3])
+        out[f"nees_{name}_mean"] = float(n.mean())
+        out[f"nees_{name}_median"] = float(np.median(n))
+    idx = np.nonzero(ok)[0]
+    keep = np.isin(idx - 1, idx)
+    k1 = idx[keep]
+    vel = dict(zip(idx.tolist(), gt.v_world_mps, strict=True))
+    v_mean = np.array([0.5 * (vel[k] + vel[k - 1]) for k in k1.tolist()]).reshape(-1, 3)
+    R_cb = np.asarray(log.calib.camera.R_body_camera, dtype=float).T
+    R_wb = quat_to_R_batch(gt.q_world_body[keep])
+    z_true = np.einsum("ij,nkj,nk->ni", R_cb, R_wb, v_mean)[:, :2]
+    z, C = res.v_camera_mps[k1], res.cov_camera_mps2[k1]
+    fin = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(C.reshape(-1, 4)), axis=1)
+    e, C = z[fin] - z_true[fin], C[fin]
+    if len(e) > 3:
+        mn = nees(e, C)
+        out["meas_nis_mean"] = float(mn.mean())
+        out["meas_nis_median"] = float(np.median(mn))
+        out["meas_bias_nis"] = float(nees(e.mean(axis=0)[None], C.mean(axis=0)[None])[0])
+        out["meas_err_rms_mps"] = float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+        out["meas_sigma_rms_mps"] = float(np.sqrt(np.mean(np.trace(C, axis1=1, axis2=2))))
+        w = e / np.sqrt(np.diagonal(C, axis1=1, axis2=2))
+        out["meas_lag1_corr"] = float(np.mean([np.corrcoef(w[1:, a], w[:-1, a])[0, 1]
+                                               for a in range(2)]))
+    return out
+
+
 def fuse_one(path: str, fusion: Mapping[str, Any], fpc_k: float | None = None,
              drop_cov: bool = False) -> dict[str, Any]:
     """Metrics and fusion counts of one stored (log, method) under ``fusion``."""
     rec = _load(Path(path))
     log = open_log(rec["log"])
     res = run_backend(log, _adjusted(rec, fpc_k=fpc_k, drop_cov=drop_cov), fusion)
-    m = evaluate(res, log.groundtruth)
+    m = {**evaluate(res, log.groundtruth), **_consistency(res, log)}
     keep = ("nees_mean", "nees_frac_in_95", "vel_rmse_mps", "meas_vel_rmse_mps", "pos_rmse_m",
             "n_cam_rejected", "n_cam_forced", "n_range_rejected", "n_range_forced",
-            "cam_reject_frac", "cam_nis_out95_frac", "nis_cam_mean")
+            "cam_reject_frac", "cam_nis_out95_frac", "nis_cam_mean", "nees_p_mean",
+            "nees_v_mean", "nees_att_mean", "nees_p_median", "nees_v_median",
+            "nees_att_median", "meas_nis_mean", "meas_nis_median", "meas_bias_nis",
+            "meas_err_rms_mps", "meas_sigma_rms_mps", "meas_lag1_corr")
     return {"log": log.name, "method": rec["method"], **{k: m.get(k) for k in keep}}
+
+
+def _truth(res: Any, log: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(F, 2)`` true planar camera velocity (the frame interval's mean: trapezoid of the
+    ground-truth velocity, at the frame's attitude; NaN at frame 0) and ``(F,)`` ok."""
+    from bench.fusion.eskf import quat_to_R_batch
+    from bench.metrics import resample
+
+    gt, ok = resample(log.groundtruth, res.t_ns)
+    out = np.full((len(res.t_ns), 2), np.nan)
+    idx = np.nonzero(ok)[0]
+    keep = np.isin(idx - 1, idx)
+    k1 = idx[keep]
+    vel = dict(zip(idx.tolist(), gt.v_world_mps, strict=True))
+    v_mean = np.array([0.5 * (vel[k] + vel[k - 1]) for k in k1.tolist()]).reshape(-1, 3)
+    R_cb = np.asarray(log.calib.camera.R_body_camera, dtype=float).T
+    R_wb = quat_to_R_batch(gt.q_world_body[keep])
+    out[k1] = np.einsum("ij,nkj,nk->ni", R_cb, R_wb, v_mean)[:, :2]
+    return out, np.isfinite(out[:, 0])
+
+
+def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
+               ) -> dict[str, Any]:
+    """Per-frame pieces of the camera covariance of one stored (log, method), for a fit
+    against the truth without re-running the filter: the error ``e = z - z_true``
+    ``(F, 2)``, the covariance with no floor and no correlations ``base`` ``(F, 2, 2)``,
+    the displacement part ``A = J_d cov_disp J_d^T`` (what the feature correlation
+    scales), ``B = J_d J_d^T`` (what a floor of 1 px adds) and ``n_tracked``."""
+    from bench.backend import resolve_conf
+
+    rec = _load(Path(path))
+    log = open_log(rec["log"])
+    # the filter runs with its floor (without one it is overconfident, diverges, and its
+    # gyro-bias and attitude estimates, which enter z, go wrong); the floor is then
+    # taken out of the covariance again
+    conf = {**fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0}
+    floor = resolve_conf(log, conf)["cam_default_px" if drop_cov else "cam_floor_px"]
+    res = run_backend(log, _adjusted(rec, fpc_k=None, drop_cov=drop_cov), conf)
+    z_true, ok = _truth(res, log)
+    cam = log.calib.camera
+    dt = np.r_[np.nan, np.diff(res.t_ns) * 1e-9]
+    jd = (res.h_m / dt)[:, None] * np.array([1.0 / cam.fx, 1.0 / cam.fy])  # |diag J_d|
+    B = np.einsum("fi,ij->fij", jd ** 2, np.eye(2))
+    ms = _adjusted(rec, fpc_k=None, drop_cov=drop_cov)
+    cd = np.array([np.zeros((2, 2)) if m.cov_disp_px2 is None else m.cov_disp_px2
+                   for m in ms])
+    A = jd[:, :, None] * cd * jd[:, None, :]
+    n = np.array([m.n_tracked for m in ms], dtype=float)
+    from bench.fusion.noise import mean_flow_pull_px
+
+    pull = np.array([np.zeros(2) if m.flow_px is None or m.points_px is None else
+                     mean_flow_pull_px(m.points_px, m.flow_px) for m in ms]) * jd
+    good = ok & np.all(np.isfinite(res.v_camera_mps), axis=1) & np.isfinite(res.h_m)
+    good &= np.all(np.isfinite(res.cov_camera_mps2.reshape(-1, 4)), axis=1)
+    return {"log": log.name, "method": rec["method"], "e": (res.v_camera_mps - z_true)[good],
+            "base": (res.cov_camera_mps2 - floor ** 2 * B)[good], "A": A[good], "B": B[good],
+            "n": n[good], "z": res.v_camera_mps[good], "pull": pull[good]}
 
 
 def fuse_many(files: Sequence[Path], fusion: Mapping[str, Any], *, fpc_k: float | None = None,
@@ -215,11 +331,15 @@ def fuse(args: argparse.Namespace) -> int:
                      drop_cov=args.drop_cov, jobs=args.jobs)
     cols = ("nees_mean", "nees_frac_in_95", "vel_rmse_mps", "meas_vel_rmse_mps",
             "n_cam_rejected", "n_cam_forced", "n_range_rejected")
+    if args.diag:
+        cols = ("nees_mean", "nees_p_mean", "nees_v_mean", "nees_att_mean", "nees_v_median",
+                "meas_nis_mean", "meas_nis_median", "meas_bias_nis", "meas_lag1_corr",
+                "meas_err_rms_mps", "meas_sigma_rms_mps", "n_cam_rejected", "n_cam_forced")
     print("| log | method | " + " | ".join(cols) + " |")
     print("|---|---|" + "---|" * len(cols))
     for r in sorted(rows, key=lambda r: (r["method"], r["log"])):
         print(f"| {r['log']} | {r['method']} | " + " | ".join(
-            f"{float(r[c]):.4g}" if r[c] is not None else "-" for c in cols) + " |")
+            f"{float(r[c]):.4g}" if r.get(c) is not None else "-" for c in cols) + " |")
     for meth in methods:
         rs = [r for r in rows if r["method"] == meth]
         if rs:
@@ -234,6 +354,29 @@ def fuse(args: argparse.Namespace) -> int:
                   f"fused worse than raw on {worse}/{len(rs)} logs")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
+    if args.store:
+        from bench.fusion.tables import data_path
+        from bench.machine import git_commit
+
+        man = folder / "manifest.json"
+        rec = {"suite": folder.name, "settings": _overrides(args.set), "fpc_k": fpc_k,
+               "drop_cov": bool(args.drop_cov),
+               "commit": json.loads(man.read_text()).get("commit") if man.is_file() else None,
+               "fused_commit": git_commit(),
+               "rows": sorted(rows, key=lambda r: (r["method"], r["log"]))}
+        dest = data_path(args.store)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.with_suffix(".tmp").write_text(json.dumps(rec, indent=1) + "\n")
+        dest.with_suffix(".tmp").replace(dest)
+        print(f"stored {dest}")
+    return 0
+
+
+def render_doc(args: argparse.Namespace) -> int:
+    from bench.fusion.tables import write_doc
+
+    names = write_doc(args.doc)
+    print(f"{args.doc}: rendered {', '.join(names) or 'no fusion-* block'}")
     return 0
 
 
@@ -258,6 +401,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--match", help="only logs whose name contains one of these (a,b,...)")
     p.add_argument("--force", action="store_true")
     p.add_argument("--reverse", action="store_true", help="logs in reverse order")
+    p.add_argument("--conf", action="append",
+                   help="METHOD.KEY=VALUE: a method parameter (repeatable), e.g. "
+                   "ours.weights=methods/ours/weights/ours_v2.pt")
     for name, helptext in (("calibrate", "choose the noise defaults on stored measurements"),
                            ("fuse", "re-fuse stored measurements, print the metrics")):
         p = sub.add_parser(name, help=helptext)
@@ -271,10 +417,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             p.add_argument("--floor", type=float, help="cam_floor_px given: skip step 1")
         if name == "fuse":
             p.add_argument("--methods")
+            p.add_argument("--store", metavar="NAME",
+                           help="write the rows to docs/data/fusion_NAME.json (the docs' "
+                           "fusion blocks render from it)")
+            p.add_argument("--diag", action="store_true",
+                           help="NEES per state block and the measurement against the truth")
             p.add_argument("--drop-cov", action="store_true",
                            help="remove the methods' covariance (the default noise applies)")
+    p = sub.add_parser("render", help="re-render a doc's fusion-* blocks from docs/data")
+    p.add_argument("--doc", default="docs/backend.md")
     args = ap.parse_args(argv)
-    return {"measure": measure, "calibrate": calibrate, "fuse": fuse}[args.cmd](args)
+    return {"measure": measure, "calibrate": calibrate, "fuse": fuse,
+            "render": render_doc}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -126,6 +126,31 @@ def mean_flow_cov_px2(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
     return _cov_from_sigmas(s) * (n / dof) / n
 
 
+def mean_flow_pull_px(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
+    """``(2,)`` px: how far the features that disagree with the rest pull the mean flow.
+
+    The mean of ``(N, 2)`` flows (eq. 15) minus the affine field of the others (the
+    refit of :func:`mean_flow_cov_px2` without the residuals beyond ``OUTLIER_SIGMAS``
+    MAD sigmas) at the centroid: ``sum over those features of r_i / N``. Features on a
+    moving object, on clutter above the floor or in a passing shadow move coherently
+    but differently from the floor; the robust spread leaves them out, the mean does
+    not, so its error has this part, which the spread cannot see. Zero when no feature
+    is left out or ``N <= 6``.
+    """
+    pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    flow = np.asarray(flow_px, dtype=np.float64).reshape(-1, 2)
+    n = len(flow)
+    if n <= 2 * AFFINE_DOF:
+        return np.zeros(2)
+    cols = _affine_residuals(pts, flow)
+    lim = OUTLIER_SIGMAS * np.maximum(_mad_sigmas(cols[:2]), 1e-9)
+    inl = (np.abs(cols[0]) <= lim[0]) & (np.abs(cols[1]) <= lim[1])
+    if not 2 * AFFINE_DOF < np.count_nonzero(inl) < n:
+        return np.zeros(2)
+    # the inliers' residuals about their own least-squares fit sum to zero
+    return _affine_residuals(pts, flow, inl)[:2].mean(axis=1)
+
+
 def camera_velocity_cov(z_mps: np.ndarray, *, h_m: float, dt_s: float, fx: float,
                         fy: float, cov_disp_px2: np.ndarray | None, sigma_h_m: float,
                         gyro_noise_density: float, R_camera_body: np.ndarray,
