@@ -171,19 +171,35 @@ def track_lk(prev: np.ndarray, cur: np.ndarray, p0_px: np.ndarray, lk: Mapping[s
     return p1.reshape(-1, 2), ok
 
 
-def ideal_flow(points_px: np.ndarray, flow_px: np.ndarray,
-               camera: CameraCalib | None) -> tuple[np.ndarray, np.ndarray]:
-    """``(points, flow)`` ``(N, 2)`` float64 in ideal pinhole pixels of ``camera``'s ``K``.
+#: An undistorted point that the lens model maps back farther than this from where it was
+#: observed lies outside the region where the model is invertible (px).
+LENS_ROUNDTRIP_PX = 0.05
+
+
+def ideal_flow(points_px: np.ndarray, flow_px: np.ndarray, camera: CameraCalib | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(points, flow, valid)``: ``(N, 2)`` float64 in ideal pinhole pixels of ``camera``'s
+    ``K`` and ``(N,)`` bool, both ends within the lens model's invertible region.
 
     Both ends of each displacement are undistorted (:meth:`CameraCalib.undistort_points_px`,
-    ``cv2.undistortPoints`` with ``P = K``). Without a camera or without distortion the
-    inputs come back unchanged (the same objects), so pinhole results stay bit-identical.
+    ``cv2.undistortPoints`` with ``P = K``). A strong barrel model folds back beyond some
+    radius (k1 = -0.3: r = 0.70 in normalised units), and there the iteration converges
+    to nothing meaningful: such a point is marked invalid when distorting its result
+    again misses it by more than :data:`LENS_ROUNDTRIP_PX`. Without a camera or without
+    distortion the inputs come back unchanged (the same objects) with ``valid = None``,
+    so pinhole results stay bit-identical.
     """
     if camera is None or not camera.has_distortion or len(points_px) == 0:
-        return points_px, flow_px
+        return points_px, flow_px, None
     n = len(points_px)
-    both = camera.undistort_points_px(np.concatenate([points_px, points_px + flow_px]))
-    return both[:n], both[n:] - both[:n]
+    obs = np.concatenate([points_px, points_px + flow_px]).astype(np.float64)
+    both = camera.undistort_points_px(obs)
+    K = camera.K
+    rays = np.column_stack([(both - K[:2, 2]) / [K[0, 0], K[1, 1]], np.ones(2 * n)])
+    back, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K,
+                                np.asarray(camera.distortion, np.float64))
+    ok = np.linalg.norm(back.reshape(-1, 2) - obs, axis=1) <= LENS_ROUNDTRIP_PX
+    return both[:n], both[n:] - both[:n], ok[:n] & ok[n:]
 
 
 def tracked_measurement(t_ns: int, p0_px: np.ndarray, p1_px: np.ndarray, ok: np.ndarray, *,
@@ -200,7 +216,9 @@ def tracked_measurement(t_ns: int, p0_px: np.ndarray, p1_px: np.ndarray, ok: np.
 
     With a distorted ``camera`` the mean, its covariance and the flow spread are those of
     the undistorted features (:func:`ideal_flow`); ``points_px`` / ``flow_px`` are kept
-    as observed (the back-end undistorts them for exact derotation).
+    as observed (the back-end undistorts them for exact derotation). A feature with an
+    end outside the lens model's invertible region is dropped (not tracked), counted in
+    ``diagnostics['n_outside_lens']``.
 
     Args:
         p0_px, p1_px: ``(N, 2)`` positions in the previous / current frame (image px).
@@ -210,16 +228,22 @@ def tracked_measurement(t_ns: int, p0_px: np.ndarray, p1_px: np.ndarray, ok: np.
         n_detected: candidates the ``N`` selected ones were chosen from (default ``N``).
         scores: ``(N,)`` per-feature scores of the detector or selector, if any.
     """
+    diag = dict(diagnostics or {})
+    pts = p0_px[ok].astype(np.float64)
+    flow = p1_px[ok].astype(np.float64) - pts
+    pts_i, flow_i, inside = ideal_flow(pts, flow, camera)  # eq. 15 in pinhole pixels
+    if inside is not None:
+        diag["n_outside_lens"] = int((~inside).sum())
+        if not inside.all():
+            ok = ok.copy()
+            ok[np.flatnonzero(ok)[~inside]] = False
+            pts, flow, pts_i, flow_i = pts[inside], flow[inside], pts_i[inside], flow_i[inside]
     n_sel, n_tr = len(p0_px), int(ok.sum())
     n_det = n_sel if n_detected is None else int(n_detected)
-    diag = dict(diagnostics or {})
     counts = {"n_detected": n_det, "n_selected": n_sel, "n_tracked": n_tr,
               "diagnostics": diag, "extras": dict(extras or {})}
     if n_tr < min_tracked:
         return Measurement.invalid(t_ns, **counts)
-    pts = p0_px[ok].astype(np.float64)
-    flow = p1_px[ok].astype(np.float64) - pts
-    pts_i, flow_i = ideal_flow(pts, flow, camera)  # eq. 15 in pinhole pixels
     diag["flow_std_u_px"] = float(flow_i[:, 0].std())
     diag["flow_std_v_px"] = float(flow_i[:, 1].std())
     # covariance of the mean flow: robust spread about the affine flow field, over n

@@ -90,6 +90,7 @@ def test_distorted_lens_gives_the_ideal_translation(name, barrel_pair) -> None:
     if with_lens.flow_px is not None:  # per-feature data stay as observed
         np.testing.assert_allclose(with_lens.disp_px, ideal_flow(
             with_lens.points_px, with_lens.flow_px, BARREL)[1].mean(axis=0), atol=1e-9)
+        assert ideal_flow(with_lens.points_px, with_lens.flow_px, BARREL)[2].all()
 
 
 @pytest.mark.parametrize("name", list(METHODS))
@@ -111,15 +112,36 @@ def test_ideal_flow_is_the_identity_without_distortion() -> None:
     rng = np.random.default_rng(0)
     p, f = rng.uniform(0, 256, (50, 2)), rng.normal(0, 2, (50, 2))
     for cam in (None, PINHOLE):
-        p2, f2 = ideal_flow(p, f, cam)
-        assert p2 is p and f2 is f
-    p3, f3 = ideal_flow(p, f, BARREL)
+        p2, f2, valid = ideal_flow(p, f, cam)
+        assert p2 is p and f2 is f and valid is None
+    p3, f3, valid = ideal_flow(p, f, BARREL)
     assert not np.allclose(f3, f)
+    p, f = p[valid], f[valid]  # the random ones near the corners are outside the model
+    f3 = f3[valid]
     ok = np.ones(50, bool)
     m0 = tracked_measurement(1, p, p + f, ok, min_tracked=8)
     m1 = tracked_measurement(1, p, p + f, ok, min_tracked=8, camera=PINHOLE)
     for k in ("disp_px", "cov_disp_px2", "points_px", "flow_px"):
         assert np.array_equal(getattr(m0, k), getattr(m1, k)), k
+    ok = np.ones(len(p), bool)
+    m0 = tracked_measurement(1, p, p + f, ok, min_tracked=8)
     m2 = tracked_measurement(1, p, p + f, ok, min_tracked=8, camera=BARREL)
+    assert m2.n_tracked == len(p) and m2.diagnostics["n_outside_lens"] == 0
     np.testing.assert_array_equal(m2.flow_px, m0.flow_px)  # per-feature data as observed
     np.testing.assert_allclose(m2.disp_px, f3.mean(axis=0))
+
+
+def test_points_beyond_the_fold_of_a_strong_barrel_model_are_dropped() -> None:
+    """k1 = -0.3 folds back at r = 0.70 (normalised): a distorted radius beyond that has no
+    inverse, so a feature there is dropped instead of undistorted to nonsense."""
+    cam = CameraCalib(width=240, height=160, fx=150.0, fy=150.0, cx=120.0, cy=80.0,
+                      distortion=(-0.3, 0.0, 0.0, 0.0, 0.0))
+    r_fold = np.sqrt(1 / (3 * 0.3)) * (1 - 0.3 / (3 * 0.3)) * 150.0  # max distorted radius, px
+    p = np.array([[120.0, 80.0], [120.0 + 0.9 * r_fold, 80.0], [2.0, 2.0], [238.0, 158.0]])
+    f = np.full((4, 2), 0.5)
+    _, _, valid = ideal_flow(p, f, cam)
+    assert valid.tolist() == [True, True, False, False]
+    m = tracked_measurement(1, np.tile(p, (3, 1)), np.tile(p + f, (3, 1)), np.ones(12, bool),
+                            min_tracked=4, camera=cam)
+    assert m.valid and m.n_tracked == 6 and m.diagnostics["n_outside_lens"] == 6
+    assert len(m.points_px) == len(m.flow_px) == 6

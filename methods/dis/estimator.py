@@ -16,8 +16,9 @@ rotational flow exactly (its mean of derotated flow is then over the same sample
 
 Lens distortion: with a distorted camera ``disp_px`` is the mean of the kept samples'
 flow undistorted at both ends (:func:`bench.tracking.ideal_flow`, as for the feature
-trackers), so that it is in ideal pinhole pixels; ``points_px`` / ``flow_px`` stay as
-observed, since the back-end undistorts them itself. The dense flow is computed on the
+trackers), so that it is in ideal pinhole pixels, and samples outside the lens model's
+invertible region are dropped; ``points_px`` / ``flow_px`` stay as observed, since the
+back-end undistorts them itself. The dense flow is computed on the
 distorted image: undistorting the whole frame would cost a full remap per frame, and the
 per-sample correction is exact for the displacement of each sample.
 """
@@ -143,6 +144,9 @@ class DisEstimator(VelocityEstimator):
         rows, cols, pts = self._grid
         f = flow[rows, cols].reshape(-1, 2).astype(np.float64)
         keep = robust_inliers(f, self.conf["outlier_k"]) & np.isfinite(f).all(axis=1)
+        _, f_ideal, inside = ideal_flow(pts, f, self.calib)  # f itself when pinhole
+        if inside is not None:  # samples outside the lens model's invertible region
+            keep &= inside
         n, n_in = len(f), int(keep.sum())
         diag = {"inlier_frac": n_in / max(n, 1)}
         counts = {"n_detected": n, "n_selected": n, "n_tracked": n_in}
@@ -150,8 +154,7 @@ class DisEstimator(VelocityEstimator):
             clock.lap("reduce")
             return Measurement.invalid(frame.t_ns, diagnostics={**diag, **clock.diagnostics()},
                                        **counts)
-        f_in = f[keep]
-        f_ideal = ideal_flow(pts[keep], f_in, self.calib)[1]  # f_in itself when pinhole
+        f_in, f_ideal = f[keep], f_ideal[keep]
         diag["flow_std_u_px"] = float(f_ideal[:, 0].std())
         diag["flow_std_v_px"] = float(f_ideal[:, 1].std())
         disp = f_ideal.mean(axis=0)

@@ -170,8 +170,16 @@ class Px4FlowEstimator(VelocityEstimator):
             return Measurement.invalid(frame.t_ns, diagnostics=diag, **counts)
         flow = bf.flow_px[ok] * c["downscale"]
         centres = self._centres_px[ok]
-        flow_ideal = ideal_flow(centres, flow, self.calib)[1]  # flow itself when pinhole
-        diag["sad_px"] = float(np.median(bf.sad_px[ok]))
+        _, flow_ideal, inside = ideal_flow(centres, flow, self.calib)  # flow when pinhole
+        if inside is not None and not inside.all():  # outside the lens model's region
+            flow, centres, flow_ideal = flow[inside], centres[inside], flow_ideal[inside]
+            sad = bf.sad_px[ok][inside]
+            counts["n_tracked"] = len(flow)
+            if len(flow) < min(c["min_blocks"], nb):
+                return Measurement.invalid(frame.t_ns, diagnostics=diag, **counts)
+        else:
+            sad = bf.sad_px[ok]
+        diag["sad_px"] = float(np.median(sad))
         if c["aggregate"] == "median":
             return Measurement(t_ns=frame.t_ns, valid=True,
                                disp_px=np.median(flow_ideal, axis=0), diagnostics=diag,
