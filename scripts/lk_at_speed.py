@@ -35,12 +35,15 @@ OFF_PX = 2.0
 
 
 def measure_log(path: Path, n_pairs: int) -> dict:
+    from bench.errors import BenchError
     from bench.exactflow import ExactFlow
     from bench.logio import open_log
     from bench.tracking import TRACKER_DEFAULTS, detect_orb, lk_params, orb_detector
 
     log = open_log(path)
     ex = ExactFlow.from_log(log)
+    if ex is None:
+        raise BenchError(f"{path}: no exact flow (a generated log is needed)")
     K, Ki = ex.K, np.linalg.inv(ex.K)
     orb, lk = orb_detector(TRACKER_DEFAULTS), lk_params(TRACKER_DEFAULTS)
     out = {v: {"err": [], "off": []} for v in VARIANTS}

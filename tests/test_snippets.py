@@ -24,7 +24,8 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 #: and by which command; their own tests check them.
 OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "tau": "python -m methods.ours.trace --doc",
-                    "cost": "python scripts/time_cost.py --doc"}
+                    "cost": "python scripts/time_cost.py --doc",
+                    "lk-at-speed": "python scripts/lk_at_speed.py --doc"}
 
 
 def _run_blocks() -> list[tuple[str, str, dict[str, str], str, str]]:
