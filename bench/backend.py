@@ -48,13 +48,13 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # frame interval (the state minus the IMU's v(t) - mean v), "instant" = the velocity
     # at the frame time (v0.2; a lag of dt/2)
     "cam_time": "interval",
-    # 1-sigma floor (px) added to a reported disp_px covariance: errors the spread does
-    # not see (correlated tracking errors, model). Calibrated on the train suite
-    # (scripts/fusion_calibrate.py, docs/backend.md)
-    "cam_floor_px": 0.3,
-    # disp_px 1-sigma (px) for a method that reports neither covariance nor sigma_px:
-    # 0.6 px, v0.2's 0.05 m/s at 1 m, 30 Hz, f = 400 px (not calibrated, docs/backend.md)
-    "cam_default_px": 0.6,
+    # 1-sigma floor (px) added to a reported disp_px covariance: errors that neither the
+    # spread, the pull nor the feature correlation below carry. The train-suite fit
+    # against the truth chose none (scripts/fusion_calibrate.py calibrate, docs/backend.md)
+    "cam_floor_px": 0.0,
+    # disp_px 1-sigma (px) for a method that reports neither covariance nor sigma_px
+    # (fpc with cov_k = 0): fitted on the train suite against the truth
+    "cam_default_px": 0.3,
     # add the pull of the features that disagree with the rest (a moving object, clutter,
     # a shadow) on the mean flow, p p^T, to a method's disp_px covariance, from its
     # per-feature data (bench.fusion.noise.mean_flow_pull_px): the robust spread leaves
@@ -64,11 +64,12 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # the flat-floor model): the mean of N flows then has variance
     # S ((1 - c) / N + c), not S / N; applied to a cov_disp_px2 of n_tracked features
     # (calibrated on the train suite against the truth, docs/backend.md)
-    "cam_feature_corr": 0.0,
+    "cam_feature_corr": 0.3,
     # lag-1 autocorrelation rho of the flow error from frame to frame: a filter that
     # averages K frames sees the variance (1 + rho) / (1 - rho) / K, not 1 / K, so the
-    # displacement covariance is inflated by that factor (calibrated on the train suite)
-    "cam_time_corr": 0.0,
+    # displacement covariance is inflated by that factor (the train suite's median
+    # lag-1 autocorrelation of the normalised flow error)
+    "cam_time_corr": 0.5,
     "sigma_cam_mps": 0.05,  # camera velocity 1-sigma: v_camera_mps methods, cam_noise=fixed
     "sigma_range_m": None,  # None: the log's RangeSpec.sigma_m
     "gyro_noise_density": None,  # None: the log's ImuSpec values (rad/s/sqrt(Hz), ...)
@@ -318,8 +319,9 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
                          cov_camera_mps2=cov_out, h_m=h_out)
 
 
-#: Error-state block a sensor's recovery re-opens: camera -> velocity, range -> position.
-_RECOVER_BLOCK = {"cam": slice(3, 6), "range": slice(0, 3)}
+#: Error-state block a sensor's recovery re-opens: camera -> velocity, range -> height p_z
+#: (the range does not see x, y: inflating them, unobservable, let them run off to km).
+_RECOVER_BLOCK = {"cam": slice(3, 6), "range": slice(2, 3)}
 
 
 class _Gates:

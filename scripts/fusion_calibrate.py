@@ -7,24 +7,30 @@ calibration or a before/after comparison needs (the same ``run_backend`` and
 
     # 1. front-ends once per suite (measurements -> DIR/<suite>/<log>__<method>.pkl)
     python scripts/fusion_calibrate.py measure --suite train --methods orb_lk,fpc,ours \\
-        --out reports/h15_meas
+        --out reports/fusion_meas
     # 2. the calibration (train only): prints the chosen values and the search
-    python scripts/fusion_calibrate.py calibrate reports/h15_meas/train
+    python scripts/fusion_calibrate.py calibrate reports/fusion_meas/train
     # 3. NEES / fused / raw RMSE per log and method under any fusion settings
-    python scripts/fusion_calibrate.py fuse reports/h15_meas/default --set cam_noise=fixed
+    python scripts/fusion_calibrate.py fuse reports/fusion_meas/default --set cam_noise=fixed
 
-How the values are chosen (docs/backend.md, "Calibration"), in order, each by the
-secant method on a log scale so that the train-suite statistic equals its expectation
-(within 10 %, at most 5 evaluations):
+How the values are chosen (docs/backend.md, "Calibration"): against the truth, frame by
+frame, not by tuning the filter's NEES. Each stored frame's camera velocity ``z`` is
+compared with the true one (the frame interval's mean), ``e = z - z_true``, under the
+covariance the back-end would use, ``R(theta)``; the statistic is the per-frame
+``NIS = e^T R^-1 e``, whose median should be 1.386 (chi-square, 2 dof). Medians, so the
+garbage frames the gate rejects do not set the noise of the good ones.
 
-1. ``cam_floor_px``: the mean over logs of ``nees_mean / 9``, geometric mean over
-   ``orb_lk`` and ``ours`` (the shared tracker's covariance plus the floor), equals 1;
-2. ``fpc.cov_k`` with that floor: the same statistic for ``fpc``;
-3. ``cam_default_px`` (methods that report no covariance): the same statistic, geometric
-   mean over the three methods with their covariance removed.
+1. ``cam_feature_corr`` and ``cam_floor_px`` (the shared tracker's methods ``orb_lk``,
+   ``ours``, with the outliers' pull on): the grid point minimising the mean over
+   (log, method) of ``log(median NIS / 1.386)^2``;
+2. ``cam_default_px`` (what ``fpc`` gets without a covariance, ``fpc.cov_k = 0``): the
+   same on ``fpc``;
+3. ``cam_time_corr``: the median over all (log, method) of the lag-1 autocorrelation of
+   ``e / sigma`` under those values (what the time factor stands for; not fitted to the
+   NEES). The NEES that results is then reported (``fuse``), not tuned.
 
-``fpc``'s measurements are stored with ``cov_k = 1``; a candidate ``k`` scales them by
-``k^2`` (the covariance is ``diag((k w^2 / psr)^2)``).
+``fpc``'s measurements are stored with ``cov_k = 1``; ``fuse --fpc-k k`` scales them by
+``k^2`` (the covariance is ``diag((k w^2 / psr)^2)``), ``k = 0`` removes them.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ import json
 import math
 import pickle
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -48,8 +54,6 @@ from bench.logio import open_log
 from bench.metrics import evaluate
 
 TRACKED = ("orb_lk", "ours")
-SECANT_STEPS = 5
-SECANT_TOL = 1.1
 
 
 def _strip(m: Measurement) -> Measurement:
@@ -116,6 +120,8 @@ def _adjusted(rec: Mapping[str, Any], *, fpc_k: float | None,
     if drop_cov:
         return [dataclasses.replace(m, cov_disp_px2=None, sigma_px=None) for m in ms]
     if rec["method"] == "fpc" and fpc_k is not None:
+        if fpc_k == 0:  # the plug-in then reports no covariance (the default noise applies)
+            return [dataclasses.replace(m, cov_disp_px2=None) for m in ms]
         return [m if m.cov_disp_px2 is None else
                 dataclasses.replace(m, cov_disp_px2=m.cov_disp_px2 * fpc_k ** 2) for m in ms]
     return ms
@@ -215,7 +221,7 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     # the filter runs with its floor (without one it is overconfident, diverges, and its
     # gyro-bias and attitude estimates, which enter z, go wrong); the floor is then
     # taken out of the covariance again
-    conf = {**fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0}
+    conf = {**fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0, "cam_outlier_pull": False}
     floor = resolve_conf(log, conf)["cam_default_px" if drop_cov else "cam_floor_px"]
     res = run_backend(log, _adjusted(rec, fpc_k=None, drop_cov=drop_cov), conf)
     z_true, ok = _truth(res, log)
@@ -248,74 +254,90 @@ def fuse_many(files: Sequence[Path], fusion: Mapping[str, Any], *, fpc_k: float 
         return list(pool.map(fuse_one, *zip(*args, strict=True)))
 
 
-def _stat(rows: Sequence[Mapping[str, Any]]) -> float:
-    """Geometric mean over methods of (mean over logs of nees_mean / 9)."""
-    by: dict[str, list[float]] = {}
-    for r in rows:
-        by.setdefault(r["method"], []).append(float(r["nees_mean"]) / 9.0)
-    return math.exp(np.mean([math.log(np.mean(v)) for v in by.values()]))
-
-
-def secant_log(fn: Callable[[float], float], x0: float, x1: float, lo: float, hi: float,
-               steps: int = SECANT_STEPS, tol: float = SECANT_TOL
-               ) -> tuple[float, list[tuple[float, float]]]:
-    """``x`` in ``[lo, hi]`` with ``fn(x) ~ 1`` by the secant method on ``log fn`` against
-    ``log x`` (NEES falls about as a power of the noise), from ``x0``, ``x1``; stops
-    when ``|log fn| < log(tol)`` or after ``steps`` evaluations. Returns the best ``x``
-    seen and every ``(x, fn(x))``."""
-    trace: list[tuple[float, float]] = []
-
-    def ev(x: float) -> float:
-        y = fn(x)
-        trace.append((x, y))
-        print(f"  x = {x:.4g}: statistic {y:.3f}", flush=True)
-        return y
-
-    a, fa = math.log(x0), math.log(ev(x0))
-    b, fb = math.log(x1), math.log(ev(x1))
-    while len(trace) < steps and abs(fb) >= math.log(tol):
-        slope = (fb - fa) / (b - a) if b != a and fb != fa else -2.0
-        if slope >= 0:  # not decreasing (noise in the statistic): assume NEES ~ x^-2
-            slope = -2.0
-        c = min(max(b - fb / slope, math.log(lo)), math.log(hi))
-        a, fa = b, fb
-        b, fb = c, math.log(ev(math.exp(c)))
-    best = min(trace, key=lambda t: abs(math.log(t[1])))
-    return best[0], trace
-
-
 def _files(folder: Path, methods: Sequence[str]) -> list[Path]:
     return sorted(p for p in folder.glob("*.pkl") if p.stem.split("__")[-1] in methods)
+
+
+#: Median of a chi-square with 2 dof: the per-frame NIS's expected median.
+MEDIAN_CHI2_2 = 1.3863
+#: The calibration's grids.
+GRID_FEATURE_CORR = (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+GRID_FLOOR_PX = (0.0, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.3)
+GRID_DEFAULT_PX = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8)
+
+
+def _frame_R(d: Mapping[str, Any], corr: float, floor: float) -> np.ndarray:
+    """The per-frame covariance (no time factor) with these values, from frames_one's
+    pieces: ``base + c (n - 1) A + floor^2 B + p p^T``."""
+    pp = np.einsum("fi,fj->fij", d["pull"], d["pull"])
+    return (d["base"] + corr * np.maximum(d["n"] - 1, 0)[:, None, None] * d["A"]
+            + floor ** 2 * d["B"] + pp)
+
+
+def _frame_nis(d: Mapping[str, Any], R: np.ndarray) -> np.ndarray:
+    return np.einsum("fi,fij,fj->f", d["e"], np.linalg.inv(R), d["e"])
+
+
+def _lag1(d: Mapping[str, Any], R: np.ndarray) -> float:
+    w = d["e"] / np.sqrt(np.diagonal(R, axis1=1, axis2=2))
+    return float(np.mean([np.corrcoef(w[1:, a], w[:-1, a])[0, 1] for a in range(2)]))
+
+
+def _grid(frames: Sequence[Mapping[str, Any]], points: Sequence[tuple[float, float]],
+          *, pull: bool = True) -> tuple[tuple[float, float], list[dict[str, float]]]:
+    """The grid point minimising the mean of ``log(median NIS / 1.386)^2``, and the trace."""
+    trace = []
+    for corr, floor in points:
+        logs = []
+        for d in frames:
+            dd = d if pull else {**d, "pull": np.zeros_like(d["pull"])}
+            logs.append(math.log(np.median(_frame_nis(dd, _frame_R(dd, corr, floor)))
+                                 / MEDIAN_CHI2_2))
+        trace.append({"x": [corr, floor], "objective": float(np.mean(np.square(logs))),
+                      "bias": float(np.mean(logs))})
+    best = min(trace, key=lambda t: t["objective"])
+    return (best["x"][0], best["x"][1]), trace
 
 
 def calibrate(args: argparse.Namespace) -> int:
     folder = Path(args.meas)
     base = _overrides(args.set)
-    t1 = t2 = []
-    if args.floor is None:
-        print("1. cam_floor_px on", ", ".join(TRACKED), flush=True)
-        floor, t1 = secant_log(lambda x: _stat(fuse_many(_files(folder, TRACKED),
-                                                        {**base, "cam_floor_px": x},
-                                                        jobs=args.jobs)), 0.1, 0.3, 0.005, 5.0)
-    else:  # resume after step 1
-        floor = args.floor
-    print("2. fpc.cov_k with cam_floor_px =", f"{floor:.4g}", flush=True)
-    fused = {**base, "cam_floor_px": floor}
-    if args.fpc_k is None:
-        k, t2 = secant_log(lambda x: _stat(fuse_many(_files(folder, ("fpc",)), fused, fpc_k=x,
-                                                     jobs=args.jobs)), 1.0, 3.0, 0.01, 100.0)
-    else:  # resume after step 2
-        k = args.fpc_k
-    print("3. cam_default_px (covariance removed) on orb_lk, ours, fpc", flush=True)
-    dflt, t3 = secant_log(lambda x: _stat(fuse_many(_files(folder, (*TRACKED, "fpc")),
-                                                    {**fused, "cam_default_px": x},
-                                                    drop_cov=True, jobs=args.jobs)),
-                          floor, 2 * floor, 0.005, 5.0)
-    out = {"cam_floor_px": floor, "fpc.cov_k": k, "cam_default_px": dflt,
-           "trace": {"cam_floor_px": t1, "fpc.cov_k": t2, "cam_default_px": t3}}
-    print(json.dumps({k: v for k, v in out.items() if k != "trace"}))
+    files = _files(folder, (*TRACKED, "fpc"))
+    a = [(str(f), base, f.stem.endswith("__fpc")) for f in files]
+    with ProcessPoolExecutor(max(args.jobs, 1)) as pool:
+        frames = list(pool.map(frames_one, *zip(*a, strict=True)))
+    tracked = [d for d in frames if d["method"] in TRACKED]
+    fpc = [d for d in frames if d["method"] == "fpc"]
+    (corr, floor), t1 = _grid(tracked, [(c, f) for c in GRID_FEATURE_CORR
+                                        for f in GRID_FLOOR_PX])
+    print(f"1. cam_feature_corr {corr:g}, cam_floor_px {floor:g} "
+          f"(objective {min(t['objective'] for t in t1):.3f})", flush=True)
+    (_, dflt), t2 = _grid(fpc, [(0.0, x) for x in GRID_DEFAULT_PX], pull=False)
+    print(f"2. cam_default_px {dflt:g} on fpc", flush=True)
+    per_log, lags = [], []
+    for d in frames:
+        R = (_frame_R({**d, "pull": np.zeros_like(d["pull"])}, 0.0, dflt)
+             if d["method"] == "fpc" else _frame_R(d, corr, floor))
+        nis = _frame_nis(d, R)
+        lag = _lag1(d, R)
+        lags.append(lag)
+        per_log.append({"log": d["log"], "method": d["method"], "n_frames": len(nis),
+                        "nis_median_ratio": float(np.median(nis) / MEDIAN_CHI2_2),
+                        "nis_mean_half": float(np.mean(nis) / 2), "lag1": lag})
+    rho = float(np.median(lags))
+    print(f"3. cam_time_corr {rho:.3f} (median lag-1 over {len(lags)} logs x methods)")
+    out = {"suite": folder.name, "settings": base,
+           "chosen": {"cam_feature_corr": corr, "cam_floor_px": floor,
+                      "cam_default_px": dflt, "cam_time_corr": round(rho, 2)},
+           "grid_tracked": t1, "grid_fpc": t2, "per_log": per_log}
+    print(json.dumps(out["chosen"]))
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    if args.store:
+        from bench.fusion.tables import data_path
+
+        data_path(args.store).write_text(json.dumps(out, indent=1) + "\n")
+        print(f"stored {data_path(args.store)}")
     return 0
 
 
@@ -396,7 +418,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = sub.add_parser("measure", help="run the front-ends once, store their measurements")
     p.add_argument("--suite", required=True)
     p.add_argument("--methods", default="orb_lk,fpc,ours")
-    p.add_argument("--out", default="reports/h15_meas")
+    p.add_argument("--out", default="reports/fusion_meas")
     p.add_argument("--max-frames", type=int)
     p.add_argument("--match", help="only logs whose name contains one of these (a,b,...)")
     p.add_argument("--force", action="store_true")
@@ -414,7 +436,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.add_argument("--fpc-k", type=float, help="fpc.cov_k (fuse: default the plug-in's; "
                        "calibrate: given = skip step 2)")
         if name == "calibrate":
-            p.add_argument("--floor", type=float, help="cam_floor_px given: skip step 1")
+            p.add_argument("--store", metavar="NAME",
+                           help="write the result to docs/data/fusion_NAME.json")
         if name == "fuse":
             p.add_argument("--methods")
             p.add_argument("--store", metavar="NAME",

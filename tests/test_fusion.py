@@ -318,9 +318,13 @@ def test_backend_uses_sigma_px_and_rejects_bad_input(tmp_path):
     cam = log.calib.camera
     assert np.isclose(b.stats["sigma_cam_mean_mps"], 1.0 * 0.5 / (cam.fx / 30.0), rtol=1e-6)
     assert b.P[-1, 3, 3] > a.P[-1, 3, 3]
-    # per-frame noise (default): the same conversion, plus the (here small) range term
-    c = run_backend(log, ms2, {"cam_floor_px": 0.0})
+    # per-frame noise (default): the same conversion, plus the (here small) range term,
+    # times the frame-to-frame correlation's factor sqrt((1 + rho) / (1 - rho))
+    c = run_backend(log, ms2, {"cam_floor_px": 0.0, "cam_time_corr": 0.0})
     assert np.isclose(c.stats["sigma_cam_mean_mps"], 1.0 * 0.5 / (cam.fx / 30.0), rtol=1e-2)
+    c5 = run_backend(log, ms2, {"cam_floor_px": 0.0, "cam_time_corr": 0.5})
+    assert np.isclose(c5.stats["sigma_cam_mean_mps"], c.stats["sigma_cam_mean_mps"] * 3 ** 0.5,
+                      rtol=1e-2)
     assert c.stats["n_cam_cov"] == len(ms) - 1
     # an invalid frame is skipped, not fused
     ms3 = list(ms)

@@ -176,8 +176,11 @@ def _disp_log(seed: int, sigma_px_of_k, *, reported_px_of_k=None, duration_s: fl
     return log, out
 
 
+#: The simulated pixel noise is white and per frame: the model's terms for shared,
+#: frame-to-frame correlated and outlier errors are off (tests/test_fusion_model.py).
 PROP = {**CONSISTENT, "altitude": "range_cos_tilt", "derotation": "thesis",
-        "cam_floor_px": 0.0, "gating": False}
+        "cam_floor_px": 0.0, "gating": False, "cam_feature_corr": 0.0, "cam_time_corr": 0.0,
+        "cam_outlier_pull": False}
 
 
 def test_nees_stays_in_band_when_the_noise_changes_mid_log():
