@@ -17,6 +17,9 @@ what the images hold. The exact flow is the generator's (``bench.exactflow``)::
 
     python scripts/lk_at_speed.py --json docs/data/lk_at_speed.json --doc docs/lk_at_speed.md
     python scripts/lk_at_speed.py --from-json docs/data/lk_at_speed.json --doc docs/lk_at_speed.md
+    # the same on the default suite's slow flights (block lk-at-speed-default)
+    python scripts/lk_at_speed.py --suite default --match "" --block lk-at-speed-default \
+        --json docs/data/lk_at_speed_default.json --doc docs/lk_at_speed.md
 """
 
 from __future__ import annotations
@@ -88,7 +91,8 @@ def measure_log(path: Path, n_pairs: int) -> dict:
 
 def render(data: dict) -> str:
     lines = [f"Measured {data['date']} at {data['commit']} by `python scripts/lk_at_speed.py "
-             f"--json docs/data/lk_at_speed.json --doc docs/lk_at_speed.md` on "
+             f"{data.get('args', '--json docs/data/lk_at_speed.json')} --doc "
+             f"docs/lk_at_speed.md` on the {data['suite']} suite, "
              f"{data['n_pairs']} frame pairs spread over each log (the shared tracker's ORB "
              "candidates and LK 21x21, 3 levels).", "",
              "| log | true flow (px/frame) | blur (px) | eq. 15 error: plain | rotation start "
@@ -120,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--from-json", type=Path, default=None)
     ap.add_argument("--doc", type=Path, default=None)
+    ap.add_argument("--block", default="lk-at-speed", help="the doc's block to write")
     args = ap.parse_args(argv)
     if args.from_json:
         data = json.loads(args.from_json.read_text())
@@ -132,7 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         rows = [measure_log(Path(p), args.pairs) for p in paths]
         rows.sort(key=lambda r: (r["speed_mps"] or 0, r["camera_hz"]))
         data = {"date": time.strftime("%Y-%m-%d", time.gmtime()), "commit": git_commit(),
-                "suite": args.suite, "n_pairs": args.pairs, "rows": rows}
+                "suite": args.suite, "n_pairs": args.pairs, "rows": rows,
+                "args": " ".join(a for a in (
+                    f"--suite {args.suite}" if args.suite != "hard" else "",
+                    f'--match "{args.match}"' if args.match != "lab_" else "",
+                    f"--block {args.block}" if args.block != "lk-at-speed" else "",
+                    f"--json {args.json}" if args.json else "") if a)}
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(data, indent=1) + "\n")
@@ -140,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.doc:
         from bench.report.snippet import replace_block
 
-        replace_block(args.doc, "lk-at-speed", text)
+        replace_block(args.doc, args.block, text)
     else:
         print(text)
     return 0

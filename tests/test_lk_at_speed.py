@@ -20,11 +20,14 @@ def _script():
     return mod
 
 
-def test_block_is_the_stored_measurement_rendered() -> None:
-    data = json.loads((ROOT / "docs/data/lk_at_speed.json").read_text())
-    (b,) = [b for b in blocks(ROOT / "docs/lk_at_speed.md") if b.name == "lk-at-speed"]
-    assert b.text.strip() == _script().render(data).strip()
-    assert len(data["rows"]) == 6  # the hard suite's six lab flights
+@pytest.mark.parametrize("name,data,n_logs", [("lk-at-speed", "lk_at_speed.json", 6),
+                                              ("lk-at-speed-default",
+                                               "lk_at_speed_default.json", 4)])
+def test_block_is_the_stored_measurement_rendered(name: str, data: str, n_logs: int) -> None:
+    stored = json.loads((ROOT / "docs/data" / data).read_text())
+    (b,) = [b for b in blocks(ROOT / "docs/lk_at_speed.md") if b.name == name]
+    assert b.text.strip() == _script().render(stored).strip()
+    assert len(stored["rows"]) == n_logs  # hard: the six lab flights; default: all four
 
 
 def test_a_log_without_exact_flow_is_refused(tmp_path: Path) -> None:

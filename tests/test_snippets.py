@@ -25,7 +25,8 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "tau": "python -m methods.ours.trace --doc",
                     "cost": "python scripts/time_cost.py --doc",
-                    "lk-at-speed": "python scripts/lk_at_speed.py --doc"}
+                    "lk-at-speed": "python scripts/lk_at_speed.py --doc",
+                    "lk-at-speed-default": "python scripts/lk_at_speed.py --doc"}
 
 
 def _run_blocks() -> list[tuple[str, str, dict[str, str], str, str]]:
