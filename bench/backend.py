@@ -89,6 +89,11 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     "gating": True,
     "gating_prob": 0.9999,
     "gating_recover_n": 10,
+    # recovery for the range too: off, since consistent range rejections on the train
+    # suite were clutter under the sensor (the flat-floor model wrong, the sensor right
+    # about something else), which a forced update turned into a height error of tens
+    # of cm at a 1 cm sigma; without it P_z grows on the IMU until the gate re-opens
+    "gating_recover_range": False,
 }
 _CHOICES = {"derotation": ("thesis", "exact"), "altitude": ("range", "range_cos_tilt"),
             "height_source": ("range", "mocap", "state"),
@@ -333,7 +338,8 @@ class _Gates:
     rejected *and agree with each other* (their innovations' scatter about their mean,
     ``sum (y_i - y_mean)^T S_i^-1 (y_i - y_mean)``, within the ``gating_prob`` quantile
     of ``(n - 1) dof``), it is the filter that is off, not the sensor: the covariance
-    of the states the sensor measures (velocity for the camera, position for the range)
+    of the states the sensor measures (velocity for the camera, ``p_z`` for the range,
+    whose recovery is off by default: ``gating_recover_range``)
     is inflated by ``alpha = NIS / gate`` (``P = D P D``, ``D = sqrt(alpha)`` on that
     block, 1 elsewhere: P stays positive definite) and the update is fused
     (``n_<sensor>_forced``), as PX4 resets its velocity to the flow. A run of
@@ -344,6 +350,7 @@ class _Gates:
 
     def __init__(self, c: Mapping[str, Any], st: dict) -> None:
         self.recover_n = int(c["gating_recover_n"])
+        self.recover = {"cam": True, "range": bool(c["gating_recover_range"])}
         self.prob = float(c["gating_prob"])
         self.st = st
         self.rejected: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"cam": [],
@@ -359,7 +366,8 @@ class _Gates:
     def fuse(self, ekf: ErrorStateEKF, sensor: str, y: np.ndarray, H: np.ndarray,
              Rm: np.ndarray) -> None:
         runs = self.rejected[sensor]
-        force = len(runs) >= self.recover_n and self._agree(runs[-self.recover_n:])
+        force = (self.recover[sensor] and len(runs) >= self.recover_n
+                 and self._agree(runs[-self.recover_n:]))
         if force:
             alpha = ekf.nis(y, H, Rm) / ekf.gate_threshold(len(y))
             if alpha > 1.0:

@@ -207,6 +207,12 @@ def _truth(res: Any, log: Any) -> tuple[np.ndarray, np.ndarray]:
     return out, np.isfinite(out[:, 0])
 
 
+#: The filter frames_one reads each frame's z from (its gyro-bias and attitude enter z):
+#: v0.3's conservative camera noise, fixed here so that a calibration does not depend on
+#: the defaults it produces.
+READING_FILTER = {"cam_floor_px": 0.3, "cam_default_px": 0.6}
+
+
 def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
                ) -> dict[str, Any]:
     """Per-frame pieces of the camera covariance of one stored (log, method), for a fit
@@ -221,7 +227,8 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     # the filter runs with its floor (without one it is overconfident, diverges, and its
     # gyro-bias and attitude estimates, which enter z, go wrong); the floor is then
     # taken out of the covariance again
-    conf = {**fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0, "cam_outlier_pull": False}
+    conf = {**READING_FILTER, **fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0,
+            "cam_outlier_pull": False}
     floor = resolve_conf(log, conf)["cam_default_px" if drop_cov else "cam_floor_px"]
     res = run_backend(log, _adjusted(rec, fpc_k=None, drop_cov=drop_cov), conf)
     z_true, ok = _truth(res, log)

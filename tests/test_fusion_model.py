@@ -107,3 +107,26 @@ def test_frame_to_frame_correlated_noise_needs_the_time_factor():
     white, ar1 = np.mean(nees["white"]), np.mean(nees["ar1"])
     assert 0.5 * 9 < ar1 < 2 * 9, nees
     assert white > ar1 and white > 2 * 9, nees
+
+
+def test_clutter_under_the_range_is_not_forced_in():
+    """An object 0.3 m tall under the range sensor for 1.5 s: the readings are rejected
+    and agree, but forcing them in (gating_recover_range) turns them into a 0.3 m
+    height error at the range's 1 cm sigma; without range recovery p_z stays on the
+    floor (the IMU holds it until the object has passed)."""
+    from test_fusion import CONSISTENT, simulate
+
+    log, ms = simulate(4, duration_s=4.0)
+    r = log.range.values.copy()
+    t = (log.range.t_ns - log.range.t_ns[0]) * 1e-9
+    r[(t > 1.0) & (t < 2.5), 0] -= 0.3
+    cluttered = dataclasses.replace(log, range=dataclasses.replace(log.range, values=r))
+    conf = {**CONSISTENT, "gating": True}
+    err = {}
+    for on in (False, True):
+        res = run_backend(cluttered, ms, {**conf, "gating_recover_range": on})
+        gt = np.interp(res.t_ns, log.groundtruth.t_ns, log.groundtruth.p_world_m[:, 2])
+        err[on] = (np.max(np.abs(res.estimate.p_world_m[:, 2] - gt)),
+                   res.stats["n_range_forced"], res.stats["n_range_rejected"])
+    assert err[False][1] == 0 and err[False][2] > 30 and err[False][0] < 0.05, err
+    assert err[True][1] >= 1 and err[True][0] > 0.2, err
