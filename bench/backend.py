@@ -9,6 +9,7 @@ Parameters are the ``fusion`` section of the configuration (``--set fusion.key=v
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -26,6 +27,8 @@ from bench.fusion.noise import camera_velocity_cov, mean_flow_pull_px
 from bench.logio import FlightLog
 from bench.metrics import resample
 from bench.trajectory import Trajectory
+
+log_ = logging.getLogger(__name__)
 
 DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # "exact" (infinite homography per feature) | "thesis" (eq. 17-18 on the mean flow).
@@ -211,6 +214,10 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
     """
     c = resolve_conf(log, conf)
     _check_measurements(log, measurements)
+    if len(log.range.t_ns) == 0 and c["height_source"] == "range":
+        log_.warning("%s: no range readings: with fusion.height_source=range no camera "
+                     "update is fused (IMU only); height_source=state uses the filter's "
+                     "altitude, mocap the ground truth's (not deployable)", log.name)
     cam = log.calib.camera
     R_bc = np.asarray(cam.R_body_camera, dtype=float)
     t_bc = np.asarray(cam.t_body_camera_m, dtype=float)

@@ -82,3 +82,14 @@ def test_height_source_is_checked(flight):
     log, ms = flight
     with pytest.raises(ParameterError, match="height_source must be one of range, mocap"):
         run_backend(log, ms, {"height_source": "sonar"})
+
+
+def test_a_log_without_range_warns_once_at_the_default(flight, caplog):
+    log, ms = flight
+    with caplog.at_level("WARNING", logger="bench.backend"):
+        run_backend(_no_range(log), ms, CONF)
+    assert sum("no range readings" in r.getMessage() for r in caplog.records) == 1
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="bench.backend"):
+        run_backend(_no_range(log), ms, {**CONF, "height_source": "state"})
+    assert not caplog.records
