@@ -449,21 +449,79 @@ def markdown_tables(meta: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def seeds_table(metas: dict[str, dict[str, Any]]) -> str:
+    """The model card's training-seeds table from several weights ``.json`` records
+    (``{file stem: record}``, first = the reference whose labels the others must share)."""
+    def f3(v: Any) -> str:
+        return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) \
+            else f"{v:.3f}"
+
+    ref = next(iter(metas.values()))["data"]["labels"]
+    lines = ["| weights | seed | folds | early-stopping scenes | train / val samples | "
+             "epochs run | best epoch | train loss | val loss | val AUC | whole-frame AUC | "
+             "frame AUC | held-out AUC (CV) | training time (s) | labels as the first's | "
+             ".pt sha256 |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, m in metas.items():
+        fin, sch = m["final"], m["schedule"]
+        best = next(e for e in fin["history"] if e["epoch"] == sch["best_epoch"])
+        v = fin["val_early_stopping_set"]
+        cv = m.get("cv")
+        held = f3(cv["heldout"]["mean_per_sequence"]["auc_cnn"]) if cv else "n/a (no folds)"
+        lines.append(
+            f"| {name} | {sch['seed']} | {len(cv['folds']) if cv else 0} | "
+            f"{', '.join(fin['val_scenes'])} | {fin['train_samples']} / {fin['val_samples']} "
+            f"| {len(fin['history'])} | {sch['best_epoch']} | {best['train_loss']:.4f} | "
+            f"{best['val_loss']:.4f} | {f3(best['val_auc'])} | {f3(v['auc_cnn'])} | "
+            f"{f3(v['frame_auc_cnn'])} | "
+            f"{held} | {m['train_time_s']:.0f} | "
+            f"{'yes' if m['data']['labels'] == ref else 'NO'} | `{m['sha256']['pt'][:12]}` |")
+    lines += ["", "Train loss, val loss, val AUC: the best epoch's (val: the balanced "
+              "samples of the early-stopping scenes, which chose the epoch, so not "
+              "independent); whole-frame AUC and frame AUC (per-frame ranking): every "
+              "candidate of evenly spaced whole frames (`--eval-frames`) of those "
+              "scenes, scored after training. Held-out AUC: mean per flight over the "
+              "grouped folds, where they were run; training time includes them. "
+              "Commands:", ""]
+    lines += [f"* {name}: `{m['command'].strip()}`" for name, m in metas.items()]
+    return "\n".join(lines) + "\n"
+
+
 BEGIN, END = "<!-- tables from the weights json: begin -->", "<!-- tables: end -->"
+SEEDS_BEGIN, SEEDS_END = "<!-- seeds from the weights json: begin -->", "<!-- seeds: end -->"
 
 
-def update_card(card: Path, meta: dict[str, Any]) -> None:
-    """Replace the text between :data:`BEGIN` and :data:`END` of ``card`` by the tables."""
+def update_card(card: Path, meta: dict[str, Any] | None,
+                seeds: dict[str, dict[str, Any]] | None = None) -> None:
+    """Replace the text between :data:`BEGIN` and :data:`END` of ``card`` by the tables
+    of ``meta``, and between :data:`SEEDS_BEGIN` and :data:`SEEDS_END` by the seeds'."""
     text = card.read_text()
-    i, j = text.index(BEGIN) + len(BEGIN), text.index(END)
-    card.write_text(text[:i] + "\n" + markdown_tables(meta) + text[j:])
+    for begin, end, body in ((BEGIN, END, meta and markdown_tables(meta)),
+                             (SEEDS_BEGIN, SEEDS_END, seeds and seeds_table(seeds))):
+        if body:
+            i, j = text.index(begin) + len(begin), text.index(end)
+            text = text[:i] + "\n" + body + text[j:]
+    card.write_text(text)
 
 
-if __name__ == "__main__":  # python -m methods.ours.fit weights/ours_v2.json [MODEL_CARD.md]
-    import sys
-
-    meta_ = json.loads(Path(sys.argv[1]).read_text())
-    if len(sys.argv) > 2:
-        update_card(Path(sys.argv[2]), meta_)
+def _main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m methods.ours.fit",
+                                 description="The model card's tables from weights .json "
+                                 "records (printed, or written into CARD's generated blocks)")
+    ap.add_argument("json", type=Path, help="weights record of the tables (ours_v2.json)")
+    ap.add_argument("card", type=Path, nargs="?", help="model card to update")
+    ap.add_argument("--seeds", type=Path, nargs="+", default=[], metavar="JSON",
+                    help="records of the training seeds (first = the reference) for the "
+                    "seeds table")
+    a = ap.parse_args(argv)
+    meta = json.loads(a.json.read_text())
+    seeds = {p.stem: json.loads(p.read_text()) for p in a.seeds} or None
+    if a.card:
+        update_card(a.card, meta, seeds)
     else:
-        print(markdown_tables(meta_), end="")
+        print(markdown_tables(meta) + ("\n" + seeds_table(seeds) if seeds else ""), end="")
+    return 0
+
+
+if __name__ == "__main__":  # python -m methods.ours.fit weights/ours_v2.json [CARD] [--seeds ...]
+    raise SystemExit(_main())
