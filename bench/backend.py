@@ -73,6 +73,9 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # displacement covariance is inflated by that factor (the train suite's median
     # lag-1 autocorrelation of the normalised flow error)
     "cam_time_corr": 0.5,
+    # the camera update's Jacobian includes the derotation's dependence on the gyro
+    # bias (the measurement is derotated with the filter's own b_g estimate)
+    "cam_derotation_bias": True,
     "sigma_cam_mps": 0.05,  # camera velocity 1-sigma: v_camera_mps methods, cam_noise=fixed
     "sigma_range_m": None,  # None: the log's RangeSpec.sigma_m
     "gyro_noise_density": None,  # None: the log's ImuSpec values (rad/s/sqrt(Hz), ...)
@@ -308,6 +311,12 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
             mean = c["cam_time"] == "interval" and m.v_camera_mps is None
             hx, H, v_cam_pred = models.camera_velocity(ekf, R_bc, w_body, t_bc,
                                                        v_off if mean else None)
+            if c["cam_derotation_bias"] and m.v_camera_mps is None and np.isfinite(h_out[k]):
+                # z was derotated with the filter's bias-corrected gyro (eq. 17-18):
+                # z_meas = z_ideal + J_w db_g, J_w = h E R_camera_body (the same J_w as
+                # in the noise), so the gyro-bias error is in the innovation too
+                H = H.copy()
+                H[:, 9:12] += h_out[k] * (_E @ R_bc.T)
             v_cam_out[k] = z
             v_world_out[k] = geometry.camera_to_world(
                 np.array([z[0], z[1], v_cam_pred[2]]), R_bc, ekf.R,
@@ -333,6 +342,8 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
 
 #: Error-state block a sensor's recovery re-opens: camera -> velocity, range -> height p_z
 #: (the range does not see x, y: inflating them, unobservable, let them run off to km).
+#: eq. 17-18's ``E``: ``v_corr = v_opt + h E w_c``.
+_E = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
 _RECOVER_BLOCK = {"cam": slice(3, 6), "range": slice(2, 3)}
 
 

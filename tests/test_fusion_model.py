@@ -130,3 +130,21 @@ def test_clutter_under_the_range_is_not_forced_in():
                    res.stats["n_range_forced"], res.stats["n_range_rejected"])
     assert err[False][1] == 0 and err[False][2] > 30 and err[False][0] < 0.05, err
     assert err[True][1] >= 1 and err[True][0] > 0.2, err
+
+
+def test_the_derotations_gyro_bias_is_in_the_camera_jacobian():
+    """The flow is derotated with the filter's own bias-corrected gyro, so its error
+    contains ``J_w db_g``: with that column in H the filter is consistent under a
+    gyro-bias uncertainty of 0.02 rad/s; without it (v0.3) it is far outside the band."""
+    from test_fusion_noise import PROP
+
+    nees = {True: [], False: []}
+    for seed in range(3):
+        log, ms = _disp_log(seed, lambda k: 0.1, duration_s=6.0)
+        for on in (True, False):
+            res = run_backend(log, ms, {**PROP, "cam_derotation_bias": on,
+                                        "init_sigma_bg_radps": 0.02})
+            nees[on].append(np.nanmean(nees_per_sample(res.estimate, log.groundtruth,
+                                                       res.P)[10:]))
+    assert 0.3 * 9 < np.mean(nees[True]) < 2 * 9, nees
+    assert np.mean(nees[False]) > 5 * 9, nees
