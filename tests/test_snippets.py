@@ -26,7 +26,11 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "tau": "python -m methods.ours.trace --doc",
                     "cost": "python scripts/time_cost.py --doc",
                     "lk-at-speed": "python scripts/lk_at_speed.py --doc",
-                    "lk-at-speed-default": "python scripts/lk_at_speed.py --doc"}
+                    "lk-at-speed-default": "python scripts/lk_at_speed.py --doc",
+                    **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "
+                       "docs/backend.md" for n in ("calibration", "train", "train-v03",
+                                                   "train-logs", "default-v02",
+                                                   "default-v03")}}
 
 
 def _run_blocks() -> list[tuple[str, str, dict[str, str], str, str]]:
