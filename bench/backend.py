@@ -67,7 +67,7 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # the flat-floor model): the mean of N flows then has variance
     # S ((1 - c) / N + c), not S / N; applied to a cov_disp_px2 of n_tracked features
     # (calibrated on the train suite against the truth, docs/backend.md)
-    "cam_feature_corr": 0.3,
+    "cam_feature_corr": 0.25,
     # lag-1 autocorrelation rho of the flow error from frame to frame: a filter that
     # averages K frames sees the variance (1 + rho) / (1 - rho) / K, not 1 / K, so the
     # displacement covariance is inflated by that factor (the train suite's median
