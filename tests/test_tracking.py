@@ -134,7 +134,8 @@ def test_default_run_parameters_differ_only_in_the_selector(tmp_path: Path) -> N
     assert set(params) == set(methods.split(","))
     base = params["orb_lk"]
     assert base == dict(TRACKER_DEFAULTS)
-    selector_keys = {"tau0", "n_target", "alpha", "tau_min", "tau_max", "weights", "backend",
+    selector_keys = {"tau0", "n_target", "alpha", "tau_min", "tau_max", "weights",
+                     "weights_per_trial", "backend",
                      "threads", "keep_candidates", "n_keep", "seed", "block_size", "cell_px",
                      "match"}
     for name in ("ours", "sel_random", "sel_response", "sel_mineig", "sel_grid"):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 
@@ -94,7 +96,7 @@ def selection_tables(run: RunData) -> list[Table]:
     verdict compares ``ours`` with ``sel_random`` and ``sel_response`` on the fused
     velocity RMSE: a difference counts only beyond the spread, the sample std of
     ``sel_random`` over trials (its seed is the trial), or of ``ours`` over trials where
-    larger.
+    larger (over its training seeds where its trials used distinct weights).
     """
     from bench.report.data import CONTROLS
 
@@ -135,9 +137,30 @@ def _verdict(dl: pd.DataFrame, col: str) -> str:
     spread, parts = verdict_parts(dl, col)
     if not parts:
         return "Verdict: not available (ours or the controls failed)."
-    return (f"Verdict on Vel. RMSE (spread {spread:.4f} m/s = the larger sample std over "
-            "trials of Random-k and Ours, at least 1e-4): "
+    seeds = ours_weights(dl)
+    over = ("the larger sample std over trials of Random-k and Ours" if len(seeds) < 2 else
+            f"the larger sample std of Random-k over trials and of Ours over its "
+            f"{len(seeds)} training seeds ({', '.join(seeds)})")
+    return (f"Verdict on Vel. RMSE (spread {spread:.4f} m/s = {over}, at least 1e-4): "
             + "; ".join(f"vs {method_label(n)}: {d:+.4f} m/s ({w})" for n, d, w in parts) + ".")
+
+
+def ours_weights(dl: pd.DataFrame) -> list[str]:
+    """The distinct weight files (identity ``weights``, told apart by their state hash
+    where stored) of ``ours``' ok results in ``dl``: several = its trials are training
+    seeds, so its spread is over seeds, not over repeats of one deterministic network."""
+    ok = dl[(dl["method"] == "ours") & (dl["status"] == "ok")]
+    seen: dict[str, str] = {}
+    for _, r in ok.iterrows():
+        try:
+            ident = json.loads(r["identity"]) if isinstance(r.get("identity"), str) else {}
+        except ValueError:
+            ident = {}
+        name = ident.get("weights") or r.get("weights")
+        if isinstance(name, str) and name:
+            seen.setdefault(str(ident.get("weights_state_sha256") or name),
+                            name.removesuffix(".pt"))
+    return sorted(set(seen.values()))
 
 
 def verdict_parts(dl: pd.DataFrame, col: str) -> tuple[float, list[tuple[str, float, str]]]:
@@ -175,7 +198,13 @@ def verdict_tally(d: pd.DataFrame, col: str) -> str:
         out.append(f"vs {method_label(name)}: ours better on {c.get('ours better', 0)} of {n} "
                    f"logs, within the spread on {c.get('within the spread', 0)}, worse on "
                    f"{c.get('ours worse', 0)}")
-    return "; ".join(out) + "." if out else "no verdict available."
+    if not out:
+        return "no verdict available."
+    per_log = [ours_weights(d[d["log"] == log]) for log in dict.fromkeys(d["log"])]
+    seeds = sorted({w for ws in per_log if len(ws) > 1 for w in ws})
+    tail = (f" Ours' spread is over its {len(seeds)} training seeds ({', '.join(seeds)})."
+            if len(seeds) > 1 else "")
+    return "; ".join(out) + "." + tail
 
 
 def condition_tables(run: RunData) -> list[Table]:

@@ -28,7 +28,15 @@ from bench.tracking import (
 from methods.ours.patches import extract_patches
 from methods.ours.threshold import AdaptiveThreshold
 
-SHIPPED_WEIGHTS = Path(__file__).parent / "weights" / "ours_v2.pt"
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+SHIPPED_WEIGHTS = WEIGHTS_DIR / "ours_v2.pt"
+
+
+def resolve_weights(entry: str) -> Path:
+    """A ``weights_per_trial`` entry -> its file: a bare name is ``weights/NAME.pt``."""
+    if "/" in entry or "\\" in entry or entry.endswith(".pt"):
+        return Path(entry)
+    return WEIGHTS_DIR / f"{entry}.pt"
 
 
 class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
@@ -50,8 +58,12 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
         "alpha": 2e-4,
         "tau_min": 0.5,
         "tau_max": 0.8,
-        # Network: "" = the shipped weights; backend auto = fastest that matches eager.
+        # Network: weights "" = the shipped ones, trial i taking entry i mod len of
+        # weights_per_trial (names in weights/ or .pt paths; "" = always ours_v2), so
+        # --trials 3 spreads over the training seeds and trial 0 is seed 0; a file in
+        # weights is used for every trial. Backend auto = the fastest that matches eager.
         "weights": "",
+        "weights_per_trial": "ours_v2,ours_v2_s1,ours_v2_s2",
         "backend": "auto",
         "threads": 0,  # inference threads; 0 = the run's pinned thread count
         "keep_candidates": True,  # all candidate positions/scores in extras (figures)
@@ -66,21 +78,37 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
         self._tracker = self.build_tracker()
         self._last_candidates: Candidates | None = None
 
+    def weights_choices(self) -> list[Path]:
+        """The weight files trials cycle through (one entry: every trial the same)."""
+        if self.conf["weights"]:
+            return [Path(self.conf["weights"])]
+        entries = [e.strip() for e in self.conf["weights_per_trial"].split(",") if e.strip()]
+        return [resolve_weights(e) for e in entries] or [SHIPPED_WEIGHTS]
+
+    def weights_for_trial(self, trial: int) -> Path:
+        """The weight file trial ``trial`` uses: entry ``trial mod len`` of the choices."""
+        choices = self.weights_choices()
+        return choices[trial % len(choices)]
+
     def reset(self, calib: CameraCalib) -> None:
         super().reset(calib)
-        if not hasattr(self, "_scorer"):  # the network is loaded once per instance
-            self._load_scorer()
+        # The runner sets self.trial after construction and before reset, so the trial's
+        # weights are loaded here (once per instance unless the trial changes).
+        path = self.weights_for_trial(self.trial)
+        if getattr(self, "_weights_path", None) != path:
+            self._load_scorer(path)
         self._thr.reset()
         self._tracker = self.build_tracker()
         self._last_candidates = None
 
-    def _load_scorer(self) -> None:
+    def _load_scorer(self, path: Path) -> None:
         # torch / the runtimes are imported here, not at module import (bench list stays fast).
+        from bench.inference import state_sha256
         from methods.ours.model import file_sha256, load_weights
         from methods.ours.scoring import PatchScorer
 
-        path = Path(self.conf["weights"]) if self.conf["weights"] else SHIPPED_WEIGHTS
         model, self._weights_meta = load_weights(path)
+        self._weights_state_sha = state_sha256(model)
         # threads 0 = the run's pinned count; the .onnx beside is used only if it matches
         self._scorer = PatchScorer(model, backend=self.conf["backend"],
                                    threads=self.conf["threads"],
@@ -118,7 +146,7 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
 
     def identity(self) -> dict[str, Any]:
         if not hasattr(self, "_scorer"):
-            self._load_scorer()
+            self._load_scorer(self.weights_for_trial(self.trial))
         from methods.ours.model import N_PARAMS, flops_per_patch
 
         if not hasattr(self, "_flops_per_patch"):
@@ -127,6 +155,10 @@ class CnnPrunedOrbEstimator(TrackingEstimator, VelocityEstimator):
         # one patch; a frame costs n_features patches at most.
         return {"n_params": N_PARAMS, "flops_per_inference": self._flops_per_patch,
                 "flops_per_frame": self._flops_per_patch * self.conf["n_features"],
+                # which weights produced the result: file name, file hash, state hash
+                # (the ONNX tag), and the training seed from the file's record
                 "weights": self._weights_path.name, "weights_sha256": self._weights_sha,
+                "weights_state_sha256": self._weights_state_sha,
+                "weights_seed": (self._weights_meta.get("schedule") or {}).get("seed"),
                 # backend, precision, threads used, agreement figures, choice reason
                 **self._scorer.report, "backend": self._scorer.backend}
