@@ -20,7 +20,9 @@ least 99 % of the best's valid frames, are equally good on these flights; of tho
 cheapest is taken if it costs at least 20 % less than the best, else the best. Round 1
 is a grid over what drives the cost (candidates tracked, the global motion prior's
 RANSAC, the support window); round 2 varies the remaining options one at a time around
-round 1's choice, each alternative judged against that base by the same rule.
+round 1's choice, each alternative judged against that base by the same rule; the
+alternatives taken are then run together, and if together they fall out of the tie with
+the base, only the one that was most accurate alone is kept.
 """
 
 from __future__ import annotations
@@ -120,14 +122,23 @@ def run_rounds() -> dict[str, Any]:
             chosen[key] = rows[pick][key]
         r2 += rows
     changed = {k: v for k, v in chosen.items() if k not in base or base[k] != v}
-    final = None
+    final, kept = None, dict(changed)
     if len(changed) > 1:  # the round-2 choices together, judged against the base again
+        first = next(iter(changed))
         rows = _sweep(ROOT / "reports" / "sweeps" / "rlof_r2", [
-            f"rlof.{next(iter(changed))}=" + json.dumps(next(iter(changed.values())))],
-            {k: v for k, v in chosen.items() if k != next(iter(changed))})
+            f"rlof.{first}=" + json.dumps(changed[first])],
+            {k: v for k, v in chosen.items() if k != first})
         final = rows[0]
+        base_row = r2[0]  # every round-2 sweep lists the base first
+        if final["meas_vel_rmse_mps"] > base_row["meas_vel_rmse_mps"] * (1 + TIE):
+            # together they leave the tie: keep the one change that was most accurate alone
+            one = min((r for r in r2 if r["axis"] in changed and r[r["axis"]] ==
+                       changed[r["axis"]]), key=lambda r: r["meas_vel_rmse_mps"])
+            kept = {one["axis"]: changed[one["axis"]]}
+    chosen = {**base, **kept}
     return {"round1": {"axes": keys1, "rows": r1, "chosen": c1},
-            "round2": {"base": base, "rows": r2}, "combined": final, "choice": chosen,
+            "round2": {"base": base, "rows": r2, "alternatives_taken": changed},
+            "combined": final, "choice": chosen,
             "flights": list(FLIGHTS), "max_frames": MAX_FRAMES, "machine": _machine()}
 
 
@@ -215,8 +226,9 @@ def render(data: dict[str, Any]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     if data.get("combined"):
         c = data["combined"]
-        lines += ["", "Round 2's choices together: " + ", ".join(
-            f"{lab} {_v(c[col], col)}" for col, lab in COLS) + "."]
+        taken = ", ".join(f"{k}={_v(v, k)}" for k, v in r2.get("alternatives_taken", {}).items())
+        vals = ", ".join(f"{lab} {_v(c[col], col)}" for col, lab in COLS)
+        lines += ["", f"Round 2's alternatives taken ({taken}) together: {vals}."]
     new = {k: v for k, v in choice.items() if FORMER.get(k) != v}
     lines += ["", "New default (changed from the former): " + ", ".join(
         f"`{k}` {_v(FORMER[k], k)} -> {_v(v, k)}" for k, v in new.items()) + "."]

@@ -29,9 +29,11 @@ def test_only_the_contrib_build_is_installed() -> None:
 def test_tracks_the_shared_orb_candidates() -> None:
     img = data.gravel()
     a, b = crop(img), shifted(img, 1.3, -0.4)
-    m = run_pair(RlofEstimator(), a, b)
     ref = run_pair(OrbLkEstimator(), a, b)
-    assert m.n_detected == ref.n_detected > 100  # the same ORB candidates
+    m = run_pair(RlofEstimator({"n_features": OrbLkEstimator().conf["n_features"]}), a, b)
+    assert m.n_detected == ref.n_detected > 100  # the same ORB candidates at the same count
+    own = run_pair(RlofEstimator(), a, b)  # the default: its own, smaller budget
+    assert own.n_detected == RlofEstimator().conf["n_features"] < ref.n_detected
     assert m.points_px.shape == m.flow_px.shape == (m.n_tracked, 2)
     np.testing.assert_allclose(m.disp_px, m.flow_px.mean(axis=0))
 

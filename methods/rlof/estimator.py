@@ -5,9 +5,11 @@ IEEE TCSVT 2012; with the illumination model and global motion prior of Senst et
 ICIP 2016 / 2017) replaces LK's least squares by a robust (shrinked Hampel) norm and
 optionally adapts the support region to the image content. OpenCV contrib's
 ``optflow`` module implements it; this plug-in calls it on the candidates of the core's
-shared ORB detector (:data:`bench.tracking.TRACKER_DEFAULTS` by reference), so against
-``orb_lk`` only the tracker differs. The measurement is eq. 15 with per-feature data
-(:func:`bench.tracking.tracked_measurement`), as for every tracker here.
+shared ORB detector (:data:`bench.tracking.TRACKER_DEFAULTS` by reference), its 300
+strongest by default (``n_features``, from the train-suite sweep; ``orb_lk`` tracks
+1000), so against ``orb_lk`` at the same ``n_features`` only the tracker differs. The
+measurement is eq. 15 with per-feature data (:func:`bench.tracking.tracked_measurement`),
+as for every tracker here.
 
 Needs ``opencv-contrib-python-headless`` (the project's OpenCV build): with the plain
 build the method is refused at construction with one line saying so.
@@ -76,22 +78,27 @@ class RlofEstimator(VelocityEstimator):
     name = "rlof"
     description = "ORB candidates tracked by robust local optical flow (OpenCV contrib RLOF)"
     default_conf = {
-        # the shared ORB candidates and aggregation, by reference
+        # the shared ORB detector settings and aggregation, by reference ...
         **{k: TRACKER_DEFAULTS[k] for k in ORB_KEYS},
         "min_tracked": TRACKER_DEFAULTS["min_tracked"],
-        # RLOF (OpenCV's defaults unless noted)
+        # ... but its own candidate budget: ORB's 300 strongest (train sweep,
+        # docs/baselines.md: tied with 1000 in accuracy at 40 % of the cost)
+        "n_features": 300,
+        # RLOF (OpenCV's documented values unless noted)
         "solver": "bilinear",  # "bilinear" | "standard"
         "support_region": "fixed",  # "fixed" | "cross" (cross needs colour: grey is
         # replicated to 3 channels)
         "small_window": 9,  # support window side of the robust norm's refinement, px
-        "large_window": 21,  # support window side, px
+        "large_window": 15,  # support window side, px (train sweep; OpenCV: 21)
         "levels": 3,  # pyramid levels above the base (the shared LK's count)
         "max_iter": 30,  # iterations per level
         "min_eig": 1e-4,  # reject windows whose gradient matrix is this degenerate
         "norm_sigma0": 3.2,  # shrinked Hampel norm: inner threshold, grey levels
         "norm_sigma1": 7.0,  # ... outer threshold, grey levels
-        "illumination_model": True,  # gain/offset illumination model
-        "global_motion_prior": True,  # initial flow from a RANSAC global motion
+        "illumination_model": False,  # gain/offset illumination model (train sweep: tied
+        # without it, cheaper; OpenCV: on)
+        "global_motion_prior": False,  # initial flow from a RANSAC global motion (train
+        # sweep: 16 % less accurate with it, and its RANSAC costs more than the tracking)
         "fb_threshold_px": 0.0,  # forward-backward check, px (0: off)
     }
 
