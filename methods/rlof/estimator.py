@@ -82,7 +82,7 @@ class RlofEstimator(VelocityEstimator):
         **{k: TRACKER_DEFAULTS[k] for k in ORB_KEYS},
         "min_tracked": TRACKER_DEFAULTS["min_tracked"],
         # ... but its own candidate budget: ORB's 300 strongest (train sweep,
-        # docs/baselines.md: tied with 1000 in accuracy at 40 % of the cost)
+        # docs/baselines.md: tied with 1000 in accuracy at well under half the cost)
         "n_features": 300,
         # RLOF (OpenCV's documented values unless noted)
         "solver": "bilinear",  # "bilinear" | "standard"
@@ -98,7 +98,7 @@ class RlofEstimator(VelocityEstimator):
         "illumination_model": False,  # gain/offset illumination model (train sweep: tied
         # without it, cheaper; OpenCV: on)
         "global_motion_prior": False,  # initial flow from a RANSAC global motion (train
-        # sweep: 16 % less accurate with it, and its RANSAC costs more than the tracking)
+        # sweep: less accurate with it, and its RANSAC costs more than the tracking)
         "fb_threshold_px": 0.0,  # forward-backward check, px (0: off)
     }
 
