@@ -613,11 +613,15 @@ def _evaluate(job: _Job, log: FlightLog, fconf: Mapping[str, Any],
 
 
 def result_flags(stats: Mapping[str, Any]) -> list[str]:
-    """Warnings a result carries into the tables (it is ``ok`` but not what it seems)."""
+    """Warnings a result carries into the tables (it is ``ok`` but not what it seems):
+    IMU-only dead reckoning, and the back-end's own (e.g. a height from ground truth)."""
+    from bench.backend import backend_flags
+
+    flags = list(backend_flags(stats))
     if stats.get("n_cam_updates", 0) == 0:
         why = (" (no range readings to scale the flow)" if stats.get("n_no_range", 0) else "")
-        return [f"imu_only: no camera update was fused{why}: IMU-only dead reckoning"]
-    return []
+        flags.insert(0, f"imu_only: no camera update was fused{why}: IMU-only dead reckoning")
+    return flags
 
 
 def _num(v: Any) -> Any:

@@ -162,3 +162,16 @@ def test_block_header_names_the_fusing_commit(tmp_path: Path) -> None:
     p.write_text(json.dumps(r))
     head = summary_markdown(load_run(run), "RUN").splitlines()[0]
     assert "commit aaaa; fused at commit bbbb;" in head
+
+
+def test_height_from_groundtruth_is_flagged_in_the_result(tmp_path: Path) -> None:
+    """fusion.height_source=mocap scales the flow by ground truth: the result is ok but
+    flagged (and the run's summary lists it), never passed off as deployable."""
+    log = make_tiny_log(tmp_path, n_frames=5)
+    opts = RunOptions(out_dir=tmp_path / "run", warmup_frames=0, progress=False)
+    s = run_suite([log], resolve(["orb_lk"]), {"fusion": {"height_source": "mocap"}}, opts)
+    (r,) = ResultStore(tmp_path / "run").all()
+    assert r["status"] == "ok" and any(f.startswith("height_mocap") for f in r["flags"])
+    assert s.flagged and "height_mocap" in s.flagged[0]
+    s = run_suite([log], resolve(["orb_lk"]), {}, opts)
+    assert not s.flagged
