@@ -1,33 +1,16 @@
-"""Lens distortion: a generated flight with strong barrel distortion (k1 = -0.3) run as
-recorded and re-imported with ``--undistort``; the velocity error before and after, with
-the same flight through an undistorted lens as the reference. ``pytest -m slow -s``
-prints the table docs/importers.md quotes."""
+"""Lens distortion: a generated flight with strong barrel distortion (k1 = -0.3) with the
+lens ignored by the methods, undistorted in the methods and re-imported with
+``--undistort``; the velocity error of each, with the same flight through a pinhole lens
+as the reference (scripts/distortion_table.py's measurement, on a small floor here)."""
 
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from bench.calib import CameraCalib
-from bench.cli import main
-from bench.logio import open_log
 
 pytestmark = pytest.mark.usefixtures("small_synth_floor")
-METHODS = "orb_lk,fpc"
-
-
-def _flight(tmp_path, k1: float, seed: int, name: str):
-    from bench.synth.generate import FlightSpec, generate_log
-    from bench.synth.motion import MotionParams
-    from bench.synth.render import CameraParams
-
-    cam = CameraParams(width=240, height=160, fx=150.0, fy=150.0, cx=120.0, cy=80.0, k1=k1,
-                       k2=0.0)
-    spec = FlightSpec(name=name, motion=MotionParams("line2d", 0.8, 2.0, hover_s=0.1,
-                                                     ramp_s=0.3), scene="mat_eval",
-                      camera=cam, seed=seed)
-    return generate_log(spec, tmp_path / "logs" / name)
 
 
 def test_undistort_points_and_maps_agree():
@@ -48,26 +31,27 @@ def test_undistort_points_and_maps_agree():
 
 @pytest.mark.slow
 def test_barrel_distortion_velocity_error_before_and_after(tmp_path, capsys):
-    rows = []
+    """The docs/importers.md table's measurement (scripts/distortion_table.py) on a small
+    floor. fpc (a global translation model, no per-feature data): the distortion costs
+    accuracy when ignored, and undistorting it, in the method or at import, wins that
+    back. orb_lk's rows are printed, not asserted: on these 60-frame flights its raw
+    measurement is dominated by a few outlier frames on every lens (docs/importers.md),
+    and the back-end undistorted its per-feature flow even when the method ignored the
+    lens, so its fused differences are within that noise."""
+    from bench.logio import open_log
+    from scripts.distortion_table import METHODS as TABLE_METHODS
+    from scripts.distortion_table import measure, render
+
+    data = measure(tmp_path)
     for seed in (1, 2):
-        _flight(tmp_path, 0.0, seed, f"pinhole{seed}")
-        d = _flight(tmp_path, -0.3, seed, f"barrel{seed}")
-        assert main(["import", "log", str(d), str(tmp_path / "logs" / f"undist{seed}"),
-                     "--undistort", "--name", f"undist{seed}", "--no-progress"]) == 0
-        out = capsys.readouterr().out
-        assert "frames remapped to the ideal pinhole image" in out
-        assert not open_log(tmp_path / "logs" / f"undist{seed}").calib.camera.has_distortion
-    assert main(["run", "--methods", METHODS, "--suite", str(tmp_path / "logs"), "--out",
-                 str(tmp_path / "run"), "--no-progress", "--no-report"]) == 0
-    res = pd.read_csv(tmp_path / "run" / "results.csv")
-    res["lens"] = res["log"].str.rstrip("0123456789")
-    tab = res.groupby(["method", "lens"])[["meas_vel_rmse_mps", "vel_rmse_mps"]].mean()
-    rows = tab.unstack("lens")
+        assert not open_log(tmp_path / "logs" / f"undistort{seed}").calib.camera.has_distortion
+        assert open_log(tmp_path / "logs" / f"in-method{seed}").calib.camera.has_distortion
     with capsys.disabled():
-        print("\nmean over 2 flights (line2d 0.8 m/s, 240x160, k1 = -0.3):")
-        print(rows.round(4).to_string())
-    fused = rows["vel_rmse_mps"]
-    for m in METHODS.split(","):
-        # the distortion costs velocity accuracy, and undistorting wins most of it back
-        assert fused.loc[m, "barrel"] > fused.loc[m, "pinhole"]
-        assert fused.loc[m, "undist"] < fused.loc[m, "barrel"]
+        print("\n" + render(data))
+    for m in TABLE_METHODS:
+        assert set(data["rows"][m]) == {"pinhole", "ignored", "in-method", "undistort"}, m
+        assert all(v["n_logs"] == 2 for v in data["rows"][m].values()), m
+    fused = {lens: v["vel_rmse_mps"] for lens, v in data["rows"]["fpc"].items()}
+    assert fused["ignored"] > fused["pinhole"]
+    assert fused["undistort"] < fused["ignored"]
+    assert fused["in-method"] < fused["ignored"]
