@@ -113,7 +113,7 @@ def measure(work: Path) -> dict[str, Any]:
     ign = res["method"].str.endswith("_lens_ignored")
     res.loc[ign, "lens"] = "ignored"
     res["method"] = res["method"].str.replace("_lens_ignored", "", regex=False)
-    cols = ["vel_rmse_mps", "meas_vel_rmse_mps"]
+    cols = ["vel_rmse_mps", "meas_vel_rmse_mps", "nees_mean"]
     tab = res.groupby(["method", "lens"])[cols].mean()
     n = res.groupby(["method", "lens"]).size()
     rows = {m: {lens: {**{c: float(tab.loc[(m, lens), c]) for c in cols},
@@ -133,13 +133,14 @@ def render(data: dict[str, Any]) -> str:
              f"{m['commit']} ({m['date']}). Flights: {f['trajectory']} {f['speed_mps']} m/s, "
              f"{f['duration_s']} s, {f['width']}x{f['height']}, f {f['f_px']:g} px, scene "
              f"{f['scene']}, seeds {', '.join(map(str, data['seeds']))}; cells: fused velocity "
-             "RMSE (m/s), mean over the flights, and in brackets the raw camera measurement's "
-             "velocity RMSE before fusion.", ""]
+             "RMSE (m/s), mean over the flights; in brackets the raw camera measurement's "
+             "velocity RMSE before fusion (m/s) and the filter's mean 9-state NEES (9 for a "
+             "consistent filter).", ""]
     lines += ["| method | " + " | ".join(LABELS[k] for k in LENSES) + " |",
               "|---|" + "---|" * len(LENSES)]
     for meth, by in data["rows"].items():
-        cells = [f"{by[k]['vel_rmse_mps']:.4f} ({by[k]['meas_vel_rmse_mps']:.3f})"
-                 if k in by else "-" for k in LENSES]
+        cells = [f"{by[k]['vel_rmse_mps']:.4f} ({by[k]['meas_vel_rmse_mps']:.3f}; "
+                 f"{by[k]['nees_mean']:.1f})" if k in by else "-" for k in LENSES]
         lines.append(f"| {meth} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
