@@ -216,7 +216,10 @@ def _read_numeric(path: Path, columns: tuple[str, ...], *, optional: tuple[str, 
     if df.shape[1] != len(header):
         raise LogError(f"{path}: rows have {df.shape[1]} fields, header has {len(header)}")
     # Timestamps re-read as integers: float64 cannot hold epoch nanoseconds exactly.
-    t_col = pd.read_csv(path, usecols=[0], dtype=str).iloc[:, 0].str.strip()
+    try:
+        t_col = pd.read_csv(path, usecols=[0], dtype=str).iloc[:, 0].str.strip()
+    except (ValueError, pd.errors.ParserError) as exc:  # e.g. a stray field separator
+        raise LogError(f"{path}: malformed row ({str(exc).splitlines()[0]})") from exc
     if t_col.isna().any() or not t_col.str.fullmatch(r"-?\d+").all():
         row = int(np.argmax(~t_col.fillna("x").str.fullmatch(r"-?\d+")))
         raise LogError(f"{path}: timestamp in data row {row + 1} is not an integer (ns)")

@@ -304,3 +304,20 @@ def test_timing_script_writes_a_trace(tmp_path: Path, capsys):
     assert "ratio" in out and "score" in out
     rows = (tmp_path / "t.csv").read_text().splitlines()
     assert rows[0] == "frame,t_ns,n_detected,n_selected,n_tracked,tau" and len(rows) == 6
+
+
+def test_tuning_choice_prefers_regulation_when_no_setting_regulates() -> None:
+    """Where some settings let tau move, the most accurate of those wins; where none
+    does, the one whose tau sits at a bound least, whatever its accuracy."""
+    from methods.ours.tune import choose
+
+    def row(n: int, v: float, b: float) -> dict:
+        return {"n_target": n, "vel_rmse_mps": v, "tau_at_bound_frac": b}
+
+    rows = [row(200, 0.040, 0.44), row(600, 0.032, 0.83), row(100, 0.047, 0.56)]
+    best, rule = choose(rows, 0.2)
+    assert best["n_target"] == 200 and "at a bound least" in rule
+    rows.append(row(50, 0.050, 0.15))
+    rows.append(row(80, 0.045, 0.18))
+    best, rule = choose(rows, 0.2)
+    assert best["n_target"] == 80 and "where tau moves" in rule

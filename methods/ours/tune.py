@@ -83,27 +83,22 @@ def replay(records: list[FrameRecord | None], t_ns: np.ndarray, conf) -> list[Me
     return out
 
 
-#: Fused velocity RMSEs within this factor of the best are ties.
-TIE = 1.02
-
-
 def choose(rows: list[dict], max_at_bound: float) -> tuple[dict, str]:
     """The default setting and the rule that chose it.
 
     The lowest mean fused velocity RMSE among settings where tau moves (at a bound in at
-    most ``max_at_bound`` of frames); if none moves, among the ties of the lowest (within
-    :data:`TIE`) the one whose tau sits at a bound least.
+    most ``max_at_bound`` of frames); if none moves, the one whose tau sits at a bound
+    least: Algorithm 1 exists to regulate the kept count, so the setting that lets it
+    regulate most is the thesis's method; the most accurate setting and the chosen
+    one's accuracy cost are stated beside the table (:func:`tuning_markdown`).
     """
     moving = [r for r in rows if r["tau_at_bound_frac"] <= max_at_bound]
     if moving:
         return min(moving, key=lambda r: r["vel_rmse_mps"]), \
             "lowest fused velocity RMSE among settings where tau moves"
-    best_v = min(r["vel_rmse_mps"] for r in rows)
-    ties = [r for r in rows if r["vel_rmse_mps"] <= TIE * best_v]
-    return min(ties, key=lambda r: r["tau_at_bound_frac"]), \
-        (f"no setting keeps tau off its bounds in {max_at_bound:.0%} of frames: among "
-         f"those within {TIE - 1:.0%} of the lowest fused velocity RMSE, the one whose tau "
-         "sits at a bound least")
+    return min(rows, key=lambda r: (r["tau_at_bound_frac"], r["vel_rmse_mps"])), \
+        (f"no setting keeps tau off its bounds in {max_at_bound:.0%} of frames: the one "
+         "whose tau sits at a bound least (Algorithm 1 must regulate)")
 
 
 def tuning_markdown(json_path: Path) -> str:
@@ -125,6 +120,13 @@ def tuning_markdown(json_path: Path) -> str:
         if r == best:
             cells = [f"**{c}**" for c in cells]
         lines.append("| " + " | ".join(cells) + " |")
+    acc = min(res["grid"], key=lambda r: r["vel_rmse_mps"])
+    if acc != best:
+        lines += ["", f"Most accurate: tau0 {acc['tau0']:g}, N_target {acc['n_target']}, alpha "
+                  f"{acc['alpha']:g} (fused {acc['vel_rmse_mps']:.4f} m/s, {acc['kept_mean']:.0f} "
+                  f"kept/frame, tau at a bound {acc['tau_at_bound_frac']:.0%}); the chosen "
+                  f"setting's fused velocity RMSE is "
+                  f"{best['vel_rmse_mps'] / acc['vel_rmse_mps'] - 1:+.0%} of it."]
     return "\n".join(lines)
 
 
