@@ -109,17 +109,19 @@ def run(args) -> int:
             with dask_client(ex) as client:
                 s = run_dask(logs, methods, overrides, opts, client, threads=threads,
                              on_result=on_result)
-            computed, reused, failed = s.computed, s.reused, s.failed
+            computed, reused, refused, failed = s.computed, s.reused, 0, s.failed
         else:
             from bench.runner import run as run_suite
 
-            computed = reused = 0
+            computed = reused = refused = 0
             for ov in overrides:
                 s = run_suite(logs, methods, ov, opts, on_result=on_result)
-                computed, reused, failed = (computed + s.computed, reused + s.reused,
-                                            failed + s.failed)
-    print(f"{len(grid)} settings x {len(logs)} logs: {computed} computed, {reused} reused, "
-          f"{len(failed)} failed -> {out}", file=sys.stderr)
+                computed, reused, refused, failed = (
+                    computed + s.computed, reused + s.reused, refused + s.refused,
+                    failed + s.failed)
+    again = f", {refused} re-fused from stored measurements" if refused else ""
+    print(f"{len(grid)} settings x {len(logs)} logs: {computed} computed, {reused} reused"
+          f"{again}, {len(failed)} failed -> {out}", file=sys.stderr)
     reused_results = [r for r in (store.get(k) for k in planned if k not in collected)
                       if r is not None]
     results = sweep.group_by_setting(reused_results + list(collected.values()), methods,
