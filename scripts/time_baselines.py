@@ -14,9 +14,11 @@ forward-transform candidates (numpy.fft, scipy.fft, cv2.dft). One thread everywh
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -252,8 +254,9 @@ def fft_candidates(pair) -> dict[str, Callable[[int], object]]:
 
 
 def report(title: str, proc: tuple[float, float, float],
-           stages: dict[str, tuple[float, float, float]]) -> None:
-    """Print one method's table; overhead = process() / sum of its bare stages - 1."""
+           stages: dict[str, tuple[float, float, float]]) -> dict:
+    """Print one method's table; overhead = process() / sum of its bare stages - 1.
+    Returns the row for ``--json``."""
     total = sum(m for m, _, _ in stages.values())
     total_min = sum(m for _, _, m in stages.values())
     print(f"  {title}: process() median {proc[0]:.3f} ms (IQR {proc[1]:.3f}, min {proc[2]:.3f})")
@@ -262,6 +265,27 @@ def report(title: str, proc: tuple[float, float, float],
     print(f"    {'sum':<12} {total:8.3f} ms (min {total_min:.3f})   wrapper overhead: "
           f"{100 * (proc[0] / total - 1):+.1f} % on medians, "
           f"{100 * (proc[2] / total_min - 1):+.1f} % on minima")
+    return {"method": title, "stages_ms": {k: m for k, (m, _, _) in stages.items()},
+            "sum_ms": total, "process_ms": proc[0], "overhead_median": proc[0] / total - 1,
+            "overhead_min": proc[2] / total_min - 1}
+
+
+def render(data: dict) -> str:
+    """The overhead table of a ``--json`` file (docs/baselines.md, block
+    ``baseline-overhead``)."""
+    lines = [f"Measured {data['date']} at {data['commit']} on {data['cpu']} by `python "
+             f"scripts/time_baselines.py {data['args']} --json {data['json']} --doc "
+             "docs/baselines.md` (re-render: `--from-json`); "
+             f"{data['timer']} time, cv2 on 1 thread, {data['repeats']} interleaved repeats, "
+             f"load average {data['load']:.1f} at the end. Median ms.", "",
+             "| method | size | stages (bare calls) | sum | `process()` | overhead "
+             "(medians / minima) |", "|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        st = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_ms"].items())
+        lines.append(f"| `{r['method']}` | {r['size']} | {st} | {r['sum_ms']:.2f} | "
+                     f"{r['process_ms']:.2f} | {100 * r['overhead_median']:+.1f} % / "
+                     f"{100 * r['overhead_min']:+.1f} % |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -271,7 +295,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="+", default=list(TIMED), choices=list(TIMED))
     ap.add_argument("--timer", choices=("wall", "process"), default="wall",
                     help="wall: perf_counter; process: CPU time (for a loaded machine)")
+    ap.add_argument("--json", type=Path, default=None, help="store the measured table here")
+    ap.add_argument("--from-json", type=Path, default=None, help="re-render a stored table")
+    ap.add_argument("--doc", type=Path, default=None,
+                    help="write the table into this doc's block baseline-overhead")
     args = ap.parse_args(argv)
+    if args.from_json is not None:
+        return _write_doc(json.loads(args.from_json.read_text()), args.doc)
+    rows: list[dict] = []
     if args.timer == "process":
         CLOCK[0] = time.process_time
     cv2.setNumThreads(1)
@@ -288,11 +319,35 @@ def main(argv: list[str] | None = None) -> int:
                 res = interleaved({"process": process_timer(est, pair),
                                    **stages(pair, est.conf)}, args.repeats)
                 diff = {k: v for k, v in est.conf.items() if est.default_conf[k] != v}
-                report(f"{est.name}{diff or ''}", res.pop("process"), res)
+                row = report(f"{est.name}{diff or ''}", res.pop("process"), res)
+                rows.append({**row, "size": size})
         if "fpc" in args.methods:
             print("  forward FFT candidates:")
             for k, (m, iqr, lo) in interleaved(fft_candidates(pair), args.repeats).items():
                 print(f"    {k:<26} {m:8.3f} ms (IQR {iqr:.3f}, min {lo:.3f})")
+    if args.json is None:
+        return 0
+    from bench.machine import cpu_model, git_commit
+
+    argv_s = " ".join(f"--{k} {' '.join(v) if isinstance(v, list) else v}" for k, v in (
+        ("sizes", args.sizes), ("repeats", args.repeats), ("timer", args.timer),
+        ("methods", args.methods)))
+    data = {"date": time.strftime("%Y-%m-%d", time.gmtime()), "commit": git_commit(),
+            "cpu": cpu_model(), "timer": args.timer, "repeats": args.repeats,
+            "load": os.getloadavg()[0], "args": argv_s, "json": str(args.json), "rows": rows}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(data, indent=1) + "\n")
+    return _write_doc(data, args.doc)
+
+
+def _write_doc(data: dict, doc: Path | None) -> int:
+    text = render(data)
+    if doc is None:
+        print(text)
+        return 0
+    from bench.report.snippet import replace_block
+
+    replace_block(doc, "baseline-overhead", text)
     return 0
 
 

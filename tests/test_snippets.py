@@ -27,6 +27,7 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "cost": "python scripts/time_cost.py --doc",
                     "lk-at-speed": "python scripts/lk_at_speed.py --doc",
                     "lk-at-speed-default": "python scripts/lk_at_speed.py --doc",
+                    "baseline-overhead": "python scripts/time_baselines.py --doc",
                     "rlof-sweep": "python scripts/rlof_sweep.py --doc",
                     "distortion": "python scripts/distortion_table.py --doc",
                     **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "

@@ -126,7 +126,7 @@ def tuning_markdown(json_path: Path) -> str:
                   f"{acc['alpha']:g} (fused {acc['vel_rmse_mps']:.4f} m/s, {acc['kept_mean']:.0f} "
                   f"kept/frame, tau at a bound {acc['tau_at_bound_frac']:.0%}); the chosen "
                   f"setting's fused velocity RMSE is "
-                  f"{best['vel_rmse_mps'] / acc['vel_rmse_mps'] - 1:+.0%} of it."]
+                  f"{best['vel_rmse_mps'] / acc['vel_rmse_mps'] - 1:.0%} above it."]
     return "\n".join(lines)
 
 
