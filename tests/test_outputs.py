@@ -110,3 +110,12 @@ def test_throttle_limits_explicit_refreshes(monkeypatch) -> None:
     monkeypatch.setattr(progress, "on_tty", lambda: True)
     assert all(progress.Throttle().ready() for _ in range(3))
     assert progress.bar_kwargs() == {}
+
+
+def test_plug_in_markers_tell_methods_apart_once_colours_repeat() -> None:
+    """More plug-ins than colours: every (colour, marker) pair is distinct."""
+    from bench.report.figures import color, marker
+
+    methods = ["orb_lk", "fpc", "ours", *[f"m{i}" for i in range(11)]]
+    pairs = [(color(m, methods), marker(m, methods)) for m in methods]
+    assert len(set(pairs)) == len(methods)

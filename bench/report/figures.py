@@ -34,12 +34,25 @@ class FigureSkipped(Exception):  # noqa: N818 (control flow, not an error)
     """A figure's data is not in the run (reason in the message); not an error."""
 
 
+_MARKERS = ("o", "s", "^", "D", "v", "P")
+
+
 def color(method: str, methods: list[str] | None = None) -> str:
     """A fixed colour per thesis method; plug-ins cycle through the rest."""
     if method in _COLORS:
         return _COLORS[method]
     others = [m for m in (methods or [method]) if m not in _COLORS]
     return _OTHER[others.index(method) % len(_OTHER)] if method in others else _OTHER[0]
+
+
+def marker(method: str, methods: list[str] | None = None) -> str:
+    """A marker that, with :func:`color`, tells methods apart once the colours repeat
+    (more plug-ins than colours): each round through the palette takes the next shape."""
+    if method in _COLORS:
+        return _MARKERS[0]
+    others = [m for m in (methods or [method]) if m not in _COLORS]
+    i = others.index(method) if method in others else 0
+    return _MARKERS[(i // len(_OTHER)) % len(_MARKERS)]
 
 
 @contextmanager

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from bench.report.data import POS_KEYS, VEL_KEYS, RunData, method_label, trajectory_info
-from bench.report.figures import FigureSkipped, color, log_axis, new_figure, not_shown, save
+from bench.report.figures import FigureSkipped, color, log_axis, marker, new_figure, not_shown, save
 from bench.report.tables import MEASURED, MIN_HZ, with_speed
 
 
@@ -199,10 +199,11 @@ def fig_pareto(run: RunData, out_dir: Path) -> list[Path]:
         ax = fig.add_subplot()
         for m in methods:
             dm = d[d["method"] == m]
-            c = color(m, methods)
-            ax.scatter(dm["time_mean_ms"], dm[pos], s=12, color=c, alpha=0.35)
+            c, mk = color(m, methods), marker(m, methods)
+            ax.scatter(dm["time_mean_ms"], dm[pos], s=12, color=c, marker=mk, alpha=0.35)
             ax.scatter(means.loc[m, "time_mean_ms"], means.loc[m, pos], s=80, color=c,
-                       edgecolors="black", zorder=3, label=f"{method_label(m)} (mean)")
+                       marker=mk, edgecolors="black", zorder=3,
+                       label=f"{method_label(m)} (mean)")
         front = pareto_front(means["time_mean_ms"].to_numpy(float), means[pos].to_numpy(float))
         fx, fy = means["time_mean_ms"].to_numpy()[front], means[pos].to_numpy()[front]
         # One method dominating is a front of one point: draw it as a point, not a line
