@@ -208,6 +208,13 @@ def test_report_has_a_selection_table_with_a_verdict(tmp_path: Path) -> None:
     md = "\n".join(p.read_text() for p in (tmp_path / "rep").glob("*.md"))
     assert "Selection controls: tiny" in md and "Verdict on Vel. RMSE" in md
     assert "Random-k" in md and "Oracle-k" in md
+    # the generated block tallies the verdict on the fused and on the raw measurement
+    from bench.report.data import load_run
+    from bench.report.snippet import summary_markdown
+
+    text = summary_markdown(load_run(run), "RUN")
+    assert "In all: vs Random-k:" in text
+    assert "before fusion (Meas., the front-end alone): vs Random-k:" in text
 
 
 def test_snippet_replaces_only_its_block(tmp_path: Path) -> None:

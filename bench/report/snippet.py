@@ -95,6 +95,9 @@ def summary_markdown(run: RunData, run_arg: str, methods: list[str] | None = Non
         for lg in logs:
             lines.append(f"- {lg}: {_verdict(d[d['log'] == lg], vel[0])}")
         lines += ["", f"In all: {verdict_tally(d, vel[0])}"]
+        if meas != vel[0]:  # the front-end alone: the fused error also weighs the IMU
+            lines += ["", "The same tally on the camera measurement's velocity RMSE before "
+                      f"fusion (Meas., the front-end alone): {verdict_tally(d, meas)}"]
     return "\n".join(lines)
 
 
