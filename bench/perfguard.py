@@ -326,8 +326,10 @@ class Row:
 
 
 def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
-            threshold: float = DEFAULT_THRESHOLD) -> list[Row]:
-    """Rows for every benchmark in the run or the baseline, run order first.
+            threshold: float = DEFAULT_THRESHOLD, cpu: str = "") -> list[Row]:
+    """Rows for every benchmark in the run or the baseline, run order first. With the
+    run's ``cpu`` model given and the baseline's recorded and different, nothing is
+    compared (norms do not carry across CPU models: :func:`select_baseline`).
 
     Raises:
         PerfError: threshold not > 1, or run and baseline use different reference ops.
@@ -340,6 +342,9 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
         raise PerfError(f"reference op of the run ({', '.join(sorted(run_ids))}) differs from "
                         f"the baseline's ({base_id}); regenerate the baseline")
     base: dict[str, dict[str, Any]] = baseline["benchmarks"]
+    base_cpu = baseline_cpu(baseline)
+    other_cpu = (f"baseline measured on {base_cpu}, this run on {cpu}"
+                 if cpu and base_cpu and cpu != base_cpu else "")
     rows = []
     for c in current.values():
         common = {"median_ms": c.median_s * 1e3, "iqr_ms": c.iqr_s * 1e3,
@@ -349,7 +354,7 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
             rows.append(Row(c.key, c.group, "new", **common, note="not in baseline"))
             continue
         change = c.norm / float(b["norm"])
-        why = _incomparable(c, b)
+        why = other_cpu or _incomparable(c, b)
         if why:
             rows.append(Row(c.key, c.group, "not compared", **common,
                             base_norm=float(b["norm"]), change=change, note=why))
@@ -365,6 +370,39 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
             rows.append(Row(key, b.get("group"), "missing", base_norm=float(b["norm"]),
                             note="in baseline, not in this run"))
     return rows
+
+
+def cpu_of(machine_info: dict[str, Any]) -> str:
+    """The CPU model a run or baseline run was measured on ('' if unrecorded)."""
+    ofb = machine_info.get("ofbench") or {}
+    return str(ofb.get("cpu") or (machine_info.get("cpu") or {}).get("brand_raw") or "")
+
+
+def baseline_cpu(baseline: dict[str, Any]) -> str:
+    runs = baseline.get("runs") or [{}]
+    return cpu_of(runs[0].get("machine_info") or {})
+
+
+def select_baseline(path: str | Path, runs: Sequence[Run]) -> Path:
+    """The baseline measured on the runs' CPU model.
+
+    Norms (ratios to the reference op) are stable on one CPU model but not across
+    models: a convolution and the reference op's blur + LK scale differently from one
+    micro-architecture to another. So ``path`` is used if its CPU matches the runs' (or
+    either is unrecorded); else a sibling ``<stem>-*.json`` whose CPU matches; else
+    ``path``, and :func:`compare` marks every row "not compared".
+    """
+    path = Path(path)
+    cpu = cpu_of(runs[0].machine_info) if runs else ""
+    if not cpu or not path.is_file() or baseline_cpu(load_baseline(path)) in ("", cpu):
+        return path
+    for other in sorted(path.parent.glob(f"{path.stem}-*.json")):
+        try:
+            if baseline_cpu(load_baseline(other)) == cpu:
+                return other
+        except PerfError:
+            continue
+    return path
 
 
 def _incomparable(c: Combined, b: dict[str, Any]) -> str:

@@ -256,3 +256,34 @@ def test_real_benchmark_run_flags_the_slowed_copy(tmp_path, capsys) -> None:
     assert main(["perf", "compare", str(run_json), "--baseline", str(base)]) == \
         perf_cmd.EXIT_REGRESSION
     capsys.readouterr()
+
+
+def _with_cpu(path: Path, cpu: str) -> Path:
+    doc = json.loads(path.read_text())
+    doc["machine_info"]["ofbench"]["cpu"] = cpu
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_baseline_of_the_runs_cpu_is_chosen_and_other_cpus_are_not_compared(
+        tmp_path, capsys) -> None:
+    """Norms do not carry across CPU models: a run is compared with the baseline of its
+    own CPU (a sibling baseline-*.json), and with none of them if none matches."""
+    benches = [_bench(f"{M}[orb_lk]", 10e-3, threads=1)]
+    xeon = _with_cpu(_write_run(tmp_path / "x.json", benches), "Xeon")
+    epyc = _with_cpu(_write_run(tmp_path / "e.json", [_bench(f"{M}[orb_lk]", 20e-3,
+                                                             threads=1)]), "EPYC")
+    base = tmp_path / "baseline.json"
+    assert main(["perf", "update-baseline", str(xeon), "--baseline", str(base)]) == 0
+    # an EPYC run 2x slower relative to the reference op: no EPYC baseline yet
+    capsys.readouterr()
+    assert main(["perf", "compare", str(epyc), "--baseline", str(base)]) == 0
+    out = capsys.readouterr()
+    assert "not compared" in out.out and "no baseline for EPYC" in out.err
+    assert main(["perf", "update-baseline", str(epyc), "--baseline",
+                 str(tmp_path / "baseline-epyc.json")]) == 0
+    assert pg.select_baseline(base, [pg.load_run(epyc)]).name == "baseline-epyc.json"
+    assert pg.select_baseline(base, [pg.load_run(xeon)]) == base
+    slow = _with_cpu(_write_run(tmp_path / "s.json", [_bench(f"{M}[orb_lk]", 40e-3,
+                                                             threads=1)]), "EPYC")
+    assert main(["perf", "compare", str(slow), "--baseline", str(base)]) == perf_cmd.EXIT_REGRESSION

@@ -64,10 +64,17 @@ def run_compare(args) -> int:
     from bench import perfguard as pg
 
     runs = [pg.load_run(p) for p in args.runs]
-    baseline = pg.load_baseline(args.baseline)
-    rows = pg.compare(pg.combine(runs), baseline, threshold=args.threshold)
-    print(format_context(runs, baseline))
+    path = pg.select_baseline(args.baseline, runs)
+    baseline = pg.load_baseline(path)
+    cpu = pg.cpu_of(runs[0].machine_info)
+    rows = pg.compare(pg.combine(runs), baseline, threshold=args.threshold, cpu=cpu)
+    print(format_context(runs, baseline) + f"\nbaseline file: {path}")
     print(format_table(rows, threshold=args.threshold))
+    if cpu and pg.baseline_cpu(baseline) not in ("", cpu):
+        print(f"bench perf: no baseline for {cpu} beside {args.baseline}: nothing compared "
+              f"(norms do not carry across CPU models); record one with `bench perf "
+              f"update-baseline RUN.json --baseline {args.baseline.parent}/"
+              f"{args.baseline.stem}-NAME.json`", file=sys.stderr)
     bad = pg.regressions(rows)
     if bad:
         print(f"bench perf: {len(bad)} regression(s) above x{args.threshold:.2f}: "
