@@ -175,3 +175,11 @@ def test_height_from_groundtruth_is_flagged_in_the_result(tmp_path: Path) -> Non
     assert s.flagged and "height_mocap" in s.flagged[0]
     s = run_suite([log], resolve(["orb_lk"]), {}, opts)
     assert not s.flagged
+
+
+def test_no_measurements_flag_stores_none(tmp_path: Path) -> None:
+    log = make_tiny_log(tmp_path, n_frames=4)
+    run = tmp_path / "run"
+    assert main(["run", "--methods", "orb_lk", "--suite", str(log), "--out", str(run),
+                 "--no-measurements", *COMMON]) == 0
+    assert not (run / "measurements").exists() and list((run / "results").glob("*.json"))

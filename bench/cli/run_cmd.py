@@ -33,6 +33,10 @@ def add_parser(sub) -> None:
                    help="YAML/JSON file of {section: {key: value}} overrides")
     p.add_argument("--trials", type=int, default=1, help="repeat each timing pass N times")
     p.add_argument("--force", action="store_true", help="recompute results already stored")
+    p.add_argument("--no-measurements", action="store_true",
+                   help="do not store the front-end passes' measurements (RUN/measurements: "
+                   "about 10 MB per result with per-feature flows); a back-end change then "
+                   "runs the front-ends again instead of re-fusing them")
     p.add_argument("--threads", type=int, default=None,
                    help="thread count for OpenCV, torch and BLAS (default: min(2, cpus))")
     p.add_argument("--warmup", type=int, default=10, help="untimed warm-up frames per method")
@@ -106,7 +110,8 @@ def run(args) -> int:
     out = args.out or Path("reports") / (_slug(suites) + ("-realtime" if args.realtime else ""))
     opts = RunOptions(out_dir=out, trials=args.trials, force=args.force,
                       warmup_frames=args.warmup, max_frames=args.max_frames, align=args.align,
-                      progress=not args.no_progress, machine=machine_info(pinned))
+                      progress=not args.no_progress, machine=machine_info(pinned),
+                      keep_measurements=not args.no_measurements)
     with ResultStore(out).lock(on_wait=lambda msg: print(msg, file=sys.stderr, flush=True)):
         if args.realtime:
             from bench.realtime import run_realtime
