@@ -259,6 +259,7 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
 
     p = plan_ or _Plan()
     fconf = runner.fusion_conf(overrides)
+    fusion_v = runner.fusion_version()
     params = {m.name: runner.method_conf(m, overrides) for m in methods if m.available}
     worker_opts = dataclasses.replace(opts, progress=False)
 
@@ -290,7 +291,7 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
         def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int,
                    *extra: Any) -> tuple[str, str]:
             return runner.job_keys(fp, n_frames, info, conf, trial, fconf,  # noqa: B023
-                                   opts.align, *extra)
+                                   opts.align, *extra, fusion_v=fusion_v)
 
         for trial in range(opts.trials):
             matched: list[PassTask] = []

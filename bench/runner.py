@@ -107,8 +107,16 @@ def fusion_version() -> str:
     return stable_hash([_source_hash(m) for m in _FUSION_MODULES])
 
 
+def result_key(mkey: str, fconf: Mapping[str, Any], align: str,
+               fusion_v: str | None = None) -> str:
+    """The key of the result fused from measurements ``mkey`` with back-end settings
+    ``fconf`` (``fusion_v``: :func:`fusion_version`, computed if not given)."""
+    return stable_hash([mkey, fusion_v or fusion_version(), fconf, align])
+
+
 def job_keys(fp: str, n_frames: int, info: MethodInfo, conf: Mapping[str, Any], trial: int,
-             fconf: Mapping[str, Any], align: str, *extra: Any) -> tuple[str, str]:
+             fconf: Mapping[str, Any], align: str, *extra: Any,
+             fusion_v: str | None = None) -> tuple[str, str]:
     """``(measurements key, result key)`` of one (log, method, trial).
 
     The first names the front-end's stored measurements: the log's content, the frames,
@@ -119,7 +127,7 @@ def job_keys(fp: str, n_frames: int, info: MethodInfo, conf: Mapping[str, Any], 
     """
     mkey = stable_hash([fp, n_frames, info.name, info.target, conf, code_version(info),
                         trial, *extra])
-    return mkey, stable_hash([mkey, fusion_version(), fconf, align])
+    return mkey, result_key(mkey, fconf, align, fusion_v)
 
 
 def method_conf(info: MethodInfo, overrides: Overrides) -> dict[str, Any]:
@@ -312,19 +320,10 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
     store = ResultStore(opts.out_dir)
     summary = RunSummary(run_dir=opts.out_dir)
     fconf = fusion_conf(overrides)
+    fusion_v = fusion_version()  # the loaded back-end's code: once per run
     # Validate every available method's parameters before any work (a user mistake).
     params = {m.name: method_conf(m, overrides) for m in methods if m.available}
-
-    def emit(key: str, result: dict[str, Any], series: dict | None = None) -> None:
-        store.put(key, result, series)
-        if result["status"] != "ok":
-            summary.failed.append(f"{result['log']['name']} / {result['method']['name']}: "
-                                  f"{result.get('error')}")
-        for flag in result.get("flags", []):
-            summary.flagged.append(f"{result['log']['name']} / {result['method']['name']}: "
-                                   f"{flag}")
-        if on_result is not None:
-            on_result({**result, "key": key})
+    emit = _emitter(store, summary, on_result)
 
     def base(info: MethodInfo, trial: int, logrec: dict[str, Any]) -> dict[str, Any]:
         return {"log": logrec, "trial": trial, "fusion": fconf, "align": opts.align,
@@ -358,7 +357,7 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
         def key_of(info: MethodInfo, conf: Mapping[str, Any], trial: int,
                    *extra: Any) -> tuple[str, str]:
             return job_keys(fp, n_frames, info, conf, trial, fconf, opts.align,  # noqa: B023
-                            *extra)
+                            *extra, fusion_v=fusion_v)
 
         for trial in range(opts.trials):
             jobs: list[_Job] = []
@@ -396,6 +395,23 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                 _log_pass(log, n_frames, matched, opts, trial)
                 finish(matched, log, trial, logrec)
     return summary
+
+
+def _emitter(store: ResultStore, summary: RunSummary,
+             on_result: Callable[[dict[str, Any]], None] | None
+             ) -> Callable[..., None]:
+    """``emit(key, result, series=None)``: store a result, note its failure or flags in
+    ``summary``, and tell ``on_result``."""
+    def emit(key: str, result: dict[str, Any], series: dict | None = None) -> None:
+        store.put(key, result, series)
+        where = f"{result['log']['name']} / {result['method']['name']}"
+        if result["status"] != "ok":
+            summary.failed.append(f"{where}: {result.get('error')}")
+        for flag in result.get("flags", []):
+            summary.flagged.append(f"{where}: {flag}")
+        if on_result is not None:
+            on_result({**result, "key": key})
+    return emit
 
 
 def _count_source(info: MethodInfo, conf: Mapping[str, Any], methods: Sequence[MethodInfo],
@@ -649,7 +665,7 @@ def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
     commit fused with the back-end of another. A result with no stored measurements, or
     whose log changed since it was measured (content hash), becomes a failed result.
     """
-    import dataclasses
+    import copy
 
     from bench.errors import ParameterError
     from bench.registry import MethodInfo
@@ -670,16 +686,10 @@ def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
     if not todo:
         raise BenchError(f"{src_dir}: no ok results to re-fuse")
     # new key of each source result, so a control's count source points into the new run
-    new_key = {r["key"]: stable_hash([r["mkey"], fusion_version(), fconf, opts.align])
+    fusion_v = fusion_version()
+    new_key = {r["key"]: result_key(r["mkey"], fconf, opts.align, fusion_v)
                for r in todo if r.get("mkey")}
-
-    def emit(key: str, result: dict[str, Any], series: dict | None = None) -> None:
-        store.put(key, result, series)
-        if result["status"] != "ok":
-            summary.failed.append(f"{result['log']['name']} / {result['method']['name']}: "
-                                  f"{result.get('error')}")
-        if on_result is not None:
-            on_result({**result, "key": key})
+    emit = _emitter(store, summary, on_result)
 
     by_log: dict[str, list[dict[str, Any]]] = {}
     for r in todo:
@@ -723,13 +733,6 @@ def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
                        stored=rec,
                        count_source=None if cs is None else
                        (cs["method"], new_key.get(cs["key"], cs["key"]), ""))
-            _finish_jobs([job], log, fconf, dataclasses.replace(opts, progress=False), emit,
-                         lambda _j, base=base: copy_result_base(base), summary)
+            _finish_jobs([job], log, fconf, opts, emit,
+                         lambda _j, base=base: copy.deepcopy(base), summary)
     return summary
-
-
-def copy_result_base(base: Mapping[str, Any]) -> dict[str, Any]:
-    """A deep copy of a result's base fields (each result owns its dicts)."""
-    import copy
-
-    return copy.deepcopy(dict(base))

@@ -55,4 +55,6 @@ def run(args) -> int:
           f"-> {args.out}", file=sys.stderr)
     for line in summary.failed:
         print(f"  FAILED {line}", file=sys.stderr)
+    for line in summary.flagged:
+        print(f"  FLAGGED {line}", file=sys.stderr)
     return 3 if summary.failed else 0
