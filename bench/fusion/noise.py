@@ -90,6 +90,15 @@ def _affine_residuals(pts: np.ndarray, flow: np.ndarray,
     return _COMBOS @ (flow - a - pts @ B).T
 
 
+def _refit_rows(cols: np.ndarray, s: np.ndarray) -> np.ndarray | None:
+    """The features within ``OUTLIER_SIGMAS`` MAD sigmas ``s[:2]`` of the affine field on
+    both axes (``cols``: :func:`_affine_residuals`), or None where no refit is made (no
+    feature left out, or too few left to fit)."""
+    lim = OUTLIER_SIGMAS * np.maximum(s[:2], 1e-9)
+    inl = (np.abs(cols[0]) <= lim[0]) & (np.abs(cols[1]) <= lim[1])
+    return inl if 2 * AFFINE_DOF < np.count_nonzero(inl) < len(inl) else None
+
+
 def mean_flow_cov_px2(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
     """``(2, 2)`` covariance (px^2) of the mean of ``(N, 2)`` per-feature flows.
 
@@ -115,9 +124,8 @@ def mean_flow_cov_px2(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
         cols = _affine_residuals(pts, flow)
         s = _mad_sigmas(cols)
         # one refit without the gross outliers (mismatches would tilt the field)
-        lim = OUTLIER_SIGMAS * np.maximum(s[:2], 1e-9)
-        inl = (np.abs(cols[0]) <= lim[0]) & (np.abs(cols[1]) <= lim[1])
-        if 2 * AFFINE_DOF < np.count_nonzero(inl) < n:
+        inl = _refit_rows(cols, s)
+        if inl is not None:
             s = _mad_sigmas(_affine_residuals(pts, flow, inl))
         dof = n - AFFINE_DOF
     else:
@@ -143,9 +151,8 @@ def mean_flow_pull_px(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
     if n <= 2 * AFFINE_DOF:
         return np.zeros(2)
     cols = _affine_residuals(pts, flow)
-    lim = OUTLIER_SIGMAS * np.maximum(_mad_sigmas(cols[:2]), 1e-9)
-    inl = (np.abs(cols[0]) <= lim[0]) & (np.abs(cols[1]) <= lim[1])
-    if not 2 * AFFINE_DOF < np.count_nonzero(inl) < n:
+    inl = _refit_rows(cols, _mad_sigmas(cols[:2]))
+    if inl is None:
         return np.zeros(2)
     # the inliers' residuals about their own least-squares fit sum to zero
     return _affine_residuals(pts, flow, inl)[:2].mean(axis=1)
