@@ -135,7 +135,6 @@ def _consistency(res: Any, log: Any) -> dict[str, Any]:
     ``e^T R_cam^-1 e`` (expected 2), the part of it that is a bias (``mean(e)`` against
     the mean ``R_cam``), the lag-1 autocorrelation of ``e / sigma`` (white: 0), and
     the RMS of ``e`` against the RMS sigma."""
-    from bench.fusion.eskf import quat_to_R_batch
     from bench.metrics import attitude_error, nees, resample
 
     est = res.estimate
@@ -148,17 +147,11 @@ def _consistency(res: Any, log: Any) -> dict[str, Any]:
         n = nees(e, P[:, 3 * i:3 * i + 3, 3 * i:3 * i + 3])
         out[f"nees_{name}_mean"] = float(n.mean())
         out[f"nees_{name}_median"] = float(np.median(n))
-    idx = np.nonzero(ok)[0]
-    keep = np.isin(idx - 1, idx)
-    k1 = idx[keep]
-    vel = dict(zip(idx.tolist(), gt.v_world_mps, strict=True))
-    v_mean = np.array([0.5 * (vel[k] + vel[k - 1]) for k in k1.tolist()]).reshape(-1, 3)
-    R_cb = np.asarray(log.calib.camera.R_body_camera, dtype=float).T
-    R_wb = quat_to_R_batch(gt.q_world_body[keep])
-    z_true = np.einsum("ij,nkj,nk->ni", R_cb, R_wb, v_mean)[:, :2]
+    z_true, has_truth = _truth(res, log)
+    k1 = np.nonzero(has_truth)[0]
     z, C = res.v_camera_mps[k1], res.cov_camera_mps2[k1]
     fin = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(C.reshape(-1, 4)), axis=1)
-    e, C = z[fin] - z_true[fin], C[fin]
+    e, C = z[fin] - z_true[k1][fin], C[fin]
     if len(e) > 3:
         mn = nees(e, C)
         out["meas_nis_mean"] = float(mn.mean())
