@@ -152,8 +152,10 @@ def detect_orb(orb: cv2.ORB, image: np.ndarray, mask: np.ndarray | None = None, 
 
 
 def track_lk(prev: np.ndarray, cur: np.ndarray, p0_px: np.ndarray, lk: Mapping[str, Any], *,
-             fb_check: bool = False, fb_max_px: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """Pyramidal LK of ``(N, 2)`` points from ``prev`` into ``cur``.
+             fb_check: bool = False, fb_max_px: float = 0.5,
+             init_px: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal LK of ``(N, 2)`` points from ``prev`` into ``cur``; ``init_px`` ``(N, 2)``:
+    where to start the search in ``cur`` (``OPTFLOW_USE_INITIAL_FLOW``; default: at p0).
 
     Returns:
         ``(p1_px (N, 2) float32, ok (N,) bool)``; with ``fb_check`` a point is ok only if
@@ -162,7 +164,12 @@ def track_lk(prev: np.ndarray, cur: np.ndarray, p0_px: np.ndarray, lk: Mapping[s
     if len(p0_px) == 0:
         return np.zeros((0, 2), np.float32), np.zeros(0, bool)
     p0 = np.ascontiguousarray(p0_px, np.float32).reshape(-1, 1, 2)
-    p1, status, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
+    if init_px is None:
+        p1, status, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **lk)
+    else:
+        p1, status, _ = cv2.calcOpticalFlowPyrLK(
+            prev, cur, p0, np.ascontiguousarray(init_px, np.float32).reshape(-1, 1, 2),
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
     ok = status.ravel().astype(bool)
     if fb_check and ok.any():
         p0b, status_b, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **lk)

@@ -30,7 +30,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 VARIANTS = ("plain", "rotation", "exact")
@@ -40,14 +39,14 @@ OFF_PX = 2.0
 def measure_log(path: Path, n_pairs: int) -> dict:
     from bench.errors import BenchError
     from bench.exactflow import ExactFlow
+    from bench.geometry import infinite_homography
     from bench.logio import open_log
-    from bench.tracking import TRACKER_DEFAULTS, detect_orb, lk_params, orb_detector
+    from bench.tracking import TRACKER_DEFAULTS, detect_orb, lk_params, orb_detector, track_lk
 
     log = open_log(path)
     ex = ExactFlow.from_log(log)
     if ex is None:
         raise BenchError(f"{path}: no exact flow (a generated log is needed)")
-    K, Ki = ex.K, np.linalg.inv(ex.K)
     orb, lk = orb_detector(TRACKER_DEFAULTS), lk_params(TRACKER_DEFAULTS)
     out = {v: {"err": [], "off": []} for v in VARIANTS}
     true_mag = []
@@ -57,21 +56,15 @@ def measure_log(path: Path, n_pairs: int) -> dict:
         P = detect_orb(orb, img_a).points_px.astype(np.float64)
         true = ex.map(i, i + 1, P)
         R = ex.R_world_camera[i + 1].T @ ex.R_world_camera[i]  # camera i -> i + 1
-        q = np.c_[P, np.ones(len(P))] @ (K @ R @ Ki).T
+        q = np.c_[P, np.ones(len(P))] @ infinite_homography(ex.K, R).T
         starts = {"plain": None, "rotation": q[:, :2] / q[:, 2:],
                   "exact": np.where(np.isfinite(true), true, P)}
-        p0 = P.reshape(-1, 1, 2).astype(np.float32)
         for v, s in starts.items():
-            if s is None:
-                p1, st, _ = cv2.calcOpticalFlowPyrLK(img_a, img_b, p0, None, **lk)
-            else:
-                p1, st, _ = cv2.calcOpticalFlowPyrLK(
-                    img_a, img_b, p0, s.reshape(-1, 1, 2).astype(np.float32),
-                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-            ok = st.ravel().astype(bool) & np.isfinite(true).all(axis=1)
+            p1, ok = track_lk(img_a, img_b, P, lk, init_px=s)  # the deployed LK
+            ok &= np.isfinite(true).all(axis=1)
             if ok.sum() < TRACKER_DEFAULTS["min_tracked"]:
                 continue
-            f, ft = p1.reshape(-1, 2)[ok] - P[ok], true[ok] - P[ok]
+            f, ft = p1[ok] - P[ok], true[ok] - P[ok]
             out[v]["err"].append(float(np.linalg.norm(f.mean(0) - ft.mean(0))))
             out[v]["off"].append(float((np.linalg.norm(f - ft, axis=1) > OFF_PX).mean()))
         ok = np.isfinite(true).all(axis=1)
