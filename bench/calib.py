@@ -18,6 +18,14 @@ def _mat(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
     return arr
 
 
+def _rotation(value: Any, what: str) -> np.ndarray:
+    """A ``(3, 3)`` proper rotation from calib.json, or a LogError naming the field."""
+    R = _mat(value, (3, 3), what)
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise LogError(f"calib.json: {what} is not a proper rotation")
+    return R
+
+
 @dataclass(frozen=True)
 class CameraCalib:
     """Pinhole camera with radial-tangential distortion (OpenCV's model).
@@ -88,8 +96,8 @@ class CameraCalib:
                 cx=float(d["cx"]),
                 cy=float(d["cy"]),
                 distortion=tuple(float(x) for x in d.get("distortion", [0.0] * 5)),
-                R_body_camera=_mat(d.get("R_body_camera", R_BODY_CAMERA_THESIS), (3, 3),
-                                   "camera.R_body_camera"),
+                R_body_camera=_rotation(d.get("R_body_camera", R_BODY_CAMERA_THESIS),
+                                        "camera.R_body_camera"),
                 t_body_camera_m=_mat(d.get("t_body_camera_m", [0, 0, 0]), (3,),
                                      "camera.t_body_camera_m"),
             )
@@ -97,9 +105,6 @@ class CameraCalib:
             raise LogError(f"calib.json: camera entry is incomplete or malformed ({exc})") from exc
         if cam.width <= 0 or cam.height <= 0 or cam.fx <= 0 or cam.fy <= 0:
             raise LogError("calib.json: camera width, height, fx, fy must be positive")
-        R = cam.R_body_camera
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-            raise LogError("calib.json: camera.R_body_camera is not a proper rotation")
         return cam
 
 
@@ -169,11 +174,11 @@ class LogCalib:
             rangespec = RangeSpec(**rng)
             mc = dict(d.get("mocap", {}))
             if "R_world_mocap" in mc:
-                mc["R_world_mocap"] = _mat(mc["R_world_mocap"], (3, 3), "mocap.R_world_mocap")
+                mc["R_world_mocap"] = _rotation(mc["R_world_mocap"], "mocap.R_world_mocap")
             if "t_world_mocap_m" in mc:
                 mc["t_world_mocap_m"] = _mat(mc["t_world_mocap_m"], (3,), "mocap.t_world_mocap_m")
             mocap = MocapSpec(**mc)
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:  # a wrong field, or a value of a wrong kind
             raise LogError(f"calib.json: unknown or malformed field ({exc})") from exc
         return cls(camera=CameraCalib.from_dict(d["camera"]), imu=imu, range=rangespec,
                    mocap=mocap)
