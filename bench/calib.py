@@ -246,6 +246,8 @@ def parse_set(items: list[str] | None) -> dict[str, Any]:
     (values parsed as YAML, so numbers, lists and text all work)."""
     import yaml
 
+    from bench.config import load_yaml
+
     out: dict[str, Any] = {}
     for item in items or []:
         key, sep, text = item.partition("=")
@@ -253,7 +255,7 @@ def parse_set(items: list[str] | None) -> dict[str, Any]:
             raise LogError(f"--set {item!r}: expected section.field=value, e.g. "
                            "imu.gyro_noise_density=3e-3")
         try:
-            out[key.strip()] = yaml.safe_load(text)
+            out[key.strip()] = load_yaml(text)
         except yaml.YAMLError as exc:
             raise LogError(f"--set {item!r}: unreadable value "
                            f"({str(exc).splitlines()[0]})") from exc

@@ -7,6 +7,7 @@ parameters are what each result records.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,22 @@ import yaml
 from bench.errors import ParameterError
 
 Overrides = dict[str, dict[str, Any]]
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: ``1e-4`` and ``2e-05`` are floats, not
+    strings (YAML 1.1, which PyYAML follows, demands a dot in the mantissa)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def load_yaml(text: str) -> Any:
+    """A YAML document (or scalar) as the suite reads every user-written value."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
 
 
 def parse_set(items: Iterable[str]) -> Overrides:
@@ -30,7 +47,7 @@ def parse_set(items: Iterable[str]) -> Overrides:
         if not sep or not dot or not section or not param:
             raise ParameterError(f"--set expects section.key=value, got {item!r}")
         try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
+            value = load_yaml(raw) if raw.strip() else ""
         except yaml.YAMLError as exc:
             raise ParameterError(f"--set {item!r}: cannot parse value ({_one_line(exc)})"
                                  ) from exc
@@ -44,7 +61,7 @@ def load_file(path: str | Path) -> Overrides:
     if not p.is_file():
         raise ParameterError(f"{p}: config file not found")
     try:
-        data = json.loads(p.read_text()) if p.suffix == ".json" else yaml.safe_load(p.read_text())
+        data = json.loads(p.read_text()) if p.suffix == ".json" else load_yaml(p.read_text())
     except (ValueError, yaml.YAMLError) as exc:
         raise ParameterError(f"{p}: cannot parse config ({_one_line(exc)})") from exc
     data = data or {}

@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from bench.config import load_yaml
 from bench.errors import DatasetError
 
 MANIFEST_DIR = Path(__file__).resolve().parents[1] / "datasets" / "suites"
@@ -88,7 +89,7 @@ def suite_name(name: str) -> str:
 def _load_manifest(name: str) -> dict[str, Any]:
     path = _manifest_path(name)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except (OSError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{path}: unreadable manifest ({exc})") from exc
     except yaml.YAMLError as exc:

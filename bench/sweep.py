@@ -69,6 +69,8 @@ def parse_grid(items: Sequence[str]) -> list[Axis]:
     """
     import yaml
 
+    from bench.config import load_yaml
+
     axes: list[Axis] = []
     for item in items:
         key, sep, raw = item.partition("=")
@@ -76,7 +78,7 @@ def parse_grid(items: Sequence[str]) -> list[Axis]:
         if not sep or not dot or not section or not param or not raw.strip():
             raise ParameterError(f"--grid expects method.param=v1,v2,..., got {item!r}")
         try:
-            values = tuple(yaml.safe_load(v) for v in raw.split(","))
+            values = tuple(load_yaml(v) for v in raw.split(","))
         except yaml.YAMLError as exc:
             raise ParameterError(f"--grid {item!r}: cannot parse a value") from exc
         if len(set(map(json.dumps, values))) != len(values):

@@ -95,6 +95,7 @@ def add_parser(sub) -> None:
 def _load_mapping(path: str | None) -> tuple[dict[str, Any], Path]:
     import yaml
 
+    from bench.config import load_yaml
     from bench.errors import LogError
 
     if path is None:
@@ -103,7 +104,7 @@ def _load_mapping(path: str | None) -> tuple[dict[str, Any], Path]:
     if not p.is_file():
         raise LogError(f"{p}: mapping file not found")
     try:
-        data = yaml.safe_load(p.read_text()) or {}
+        data = load_yaml(p.read_text()) or {}
     except yaml.YAMLError as exc:
         raise LogError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from exc
     if not isinstance(data, dict):
@@ -270,6 +271,7 @@ def _read_calib(path: str | None, camera: str):
     import yaml
 
     from bench.calib import CameraCalib
+    from bench.config import load_yaml
     from bench.errors import LogError
     from bench.importers.calib_yaml import read_camera_yaml
 
@@ -280,7 +282,7 @@ def _read_calib(path: str | None, camera: str):
     if p.is_file():
         text = p.read_text(errors="replace")
         try:
-            doc = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
+            doc = json.loads(text) if p.suffix.lower() == ".json" else load_yaml(text)
         except (ValueError, yaml.YAMLError):
             doc = None  # an OpenCV FileStorage YAML: the camera reader parses it
     sections = ("camera", "imu", "range", "mocap")

@@ -24,6 +24,7 @@ import numpy as np
 import yaml
 
 from bench.calib import CameraCalib
+from bench.config import load_yaml
 from bench.errors import LogError
 from bench.frames import R_BODY_CAMERA_THESIS
 
@@ -79,7 +80,7 @@ def read_camera_yaml(path: str | Path, *, camera: str = "cam0",
     if text.lstrip().startswith("%YAML:") or "!!opencv-matrix" in text:
         return _read_opencv(p, R_body_camera)
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         raise LogError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from exc
     if not isinstance(data, dict):

@@ -28,6 +28,7 @@ import pandas as pd
 import yaml
 
 from bench.calib import ImuSpec, LogCalib, MocapSpec, RangeSpec
+from bench.config import load_yaml
 from bench.errors import LogError
 from bench.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from bench.importers.calib_yaml import make_camera
@@ -70,7 +71,7 @@ def _yaml(path: Path) -> dict:
     if text.startswith("%YAML"):
         text = text.split("\n", 1)[1]
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         raise LogError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
     if not isinstance(data, dict):
