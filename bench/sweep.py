@@ -46,6 +46,34 @@ BEST_MARK = "*"
 #: another draw of flights could reorder them, so prefer the cheaper or the default.
 TIE_MARGIN = 0.02
 TIE_MARK = "~"
+#: A tied setting replaces the best only if it saves at least this fraction of its cost.
+CHEAPER = 0.20
+#: ... and keeps at least this fraction of the best's valid frames.
+MIN_VALID = 0.99
+
+
+def choose_default(rows: Sequence[Mapping[str, Any]], base: int | None = None) -> int:
+    """Index of the setting a train-suite sweep makes the default.
+
+    On the pooled camera-measurement velocity RMSE (``meas_vel_rmse_mps``): the settings
+    with no failed result within :data:`TIE_MARGIN` of the best, keeping at least
+    :data:`MIN_VALID` of its valid frames, are equally good on these flights; the cheapest
+    of them (``time_mean_ms``) is taken if it costs at least :data:`CHEAPER` less than the
+    best, else the best. ``base`` (a reference setting, e.g. the current default) counts as
+    the best whenever it is itself within the tie.
+    """
+    clean = [i for i, r in enumerate(rows) if r["n_failed"] == 0]
+    best = min(clean, key=lambda i: rows[i]["meas_vel_rmse_mps"])
+    if base is not None and rows[base]["meas_vel_rmse_mps"] <= \
+            rows[best]["meas_vel_rmse_mps"] * (1 + TIE_MARGIN):
+        best = base
+    b = rows[best]
+    tied = [i for i in clean
+            if rows[i]["meas_vel_rmse_mps"] <= b["meas_vel_rmse_mps"] * (1 + TIE_MARGIN)
+            and rows[i]["valid_frac"] >= MIN_VALID * b["valid_frac"]]
+    cheapest = min(tied, key=lambda i: rows[i]["time_mean_ms"])
+    return cheapest if rows[cheapest]["time_mean_ms"] <= (1 - CHEAPER) * b["time_mean_ms"] \
+        else best
 
 
 @dataclass(frozen=True)

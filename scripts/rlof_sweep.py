@@ -45,9 +45,7 @@ TRAIN = ROOT / "datasets" / "cache" / "train"
 FLIGHTS = ("astronaut_line1d_1.0mps_normal", "horse_spiral_0.5mps_low",
            "motorcycle_left_circle_0.5mps_normal", "page_aggressive_1.5mps_normal")
 MAX_FRAMES = 80
-TIE = 0.02  # bench.sweep.TIE_MARGIN
-CHEAPER = 0.20
-MIN_VALID = 0.99
+TIE = 0.02  # bench.sweep.TIE_MARGIN (also the rule's, bench.sweep.choose_default)
 #: The default before the sweep (OpenCV's documented values, levels = the shared LK's).
 FORMER = {"n_features": 1000, "global_motion_prior": True, "large_window": 21,
           "solver": "bilinear", "support_region": "fixed", "illumination_model": True,
@@ -86,20 +84,12 @@ def _sweep(out: Path, grid: list[str], fixed: dict[str, Any]) -> list[dict[str, 
 
 
 def choose(rows: list[dict[str, Any]], base: int | None = None) -> int:
-    """Index of the chosen row (module docstring's rule); ``base``: round 2's reference,
-    which a tied alternative replaces only if it is at least 20 % cheaper."""
-    clean = [i for i, r in enumerate(rows) if r["n_failed"] == 0]
-    best = min(clean, key=lambda i: rows[i]["meas_vel_rmse_mps"])
-    if base is not None and rows[base]["meas_vel_rmse_mps"] <= \
-            rows[best]["meas_vel_rmse_mps"] * (1 + TIE):
-        best = base  # the base is tied with the best: it is the reference
-    b = rows[best]
-    tied = [i for i in clean
-            if rows[i]["meas_vel_rmse_mps"] <= b["meas_vel_rmse_mps"] * (1 + TIE)
-            and rows[i]["valid_frac"] >= MIN_VALID * b["valid_frac"]]
-    cheapest = min(tied, key=lambda i: rows[i]["time_mean_ms"])
-    return cheapest if rows[cheapest]["time_mean_ms"] <= (1 - CHEAPER) * b["time_mean_ms"] \
-        else best
+    """Index of the chosen row (module docstring's rule, :func:`bench.sweep.choose_default`);
+    ``base``: round 2's reference, which a tied alternative replaces only if it is at least
+    20 % cheaper."""
+    from bench.sweep import choose_default
+
+    return choose_default(rows, base)
 
 
 def run_rounds() -> dict[str, Any]:

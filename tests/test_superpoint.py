@@ -235,10 +235,10 @@ def test_estimator_stage_times_and_threads(tmp_path):
 
 
 # --------------------------------------------------------------- estimator
-def _run(conf, tmp_path, n_frames=6):
+def _run(conf, tmp_path, n_frames=6, width=160, height=104):
     from methods.superpoint import SuperPointEstimator
 
-    path = make_tiny_log(tmp_path, n_frames=n_frames, width=160, height=104)
+    path = make_tiny_log(tmp_path, n_frames=n_frames, width=width, height=height)
     log = open_log(path)
     est = SuperPointEstimator(conf)
     est.reset(log.calib.camera)
@@ -278,6 +278,14 @@ def test_estimator_input_resolution(tmp_path):
     disp = np.array([m.disp_px for m in ms[1:]])
     np.testing.assert_allclose(disp, np.tile(_expected_disp(cam), (len(disp), 1)), atol=0.05)
     assert est.identity()["input_width"] == 320
+    # input_scale sizes the network input from the image (multiples of 8, rounded down);
+    # the keypoints only seed the full-resolution LK, so the displacement is unchanged
+    est, ms, cam = _run({"input_scale": 0.5, "backend": "torch", "threads": 1}, tmp_path / "s",
+                        width=330, height=210)
+    assert (est.identity()["input_width"], est.identity()["input_height"]) == (160, 104)
+    assert all(m.valid for m in ms[1:])
+    disp = np.array([m.disp_px for m in ms[1:]])
+    np.testing.assert_allclose(disp, np.tile(_expected_disp(cam), (len(disp), 1)), atol=0.05)
     _, ms, _ = _run({"track": "match", "backend": "torch", "threads": 1}, tmp_path / "m")
     assert all(m.valid for m in ms[1:])  # accuracy of matching: see docs/superpoint.md
 
@@ -307,6 +315,8 @@ def test_estimator_bad_parameters_and_frames(tmp_path):
 
     with pytest.raises(ParameterError):
         SuperPointEstimator({"input_width": 100})
+    with pytest.raises(ParameterError, match="input_scale"):
+        SuperPointEstimator({"input_scale": 0.0})
     with pytest.raises(ParameterError):
         SuperPointEstimator({"track": "sift"})
     with pytest.raises(BenchError, match="not found"):

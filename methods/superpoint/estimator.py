@@ -47,8 +47,12 @@ class SuperPointEstimator(VelocityEstimator):
     trainer = "methods.superpoint.train:main"
     default_conf = {
         "weights": "",  # weight file of any known layout; "" = the shipped ofbench weights
-        "input_width": 0,  # network input size, px (multiple of 8); 0 = native, rounded
-        "input_height": 0,  # down to a multiple of 8
+        "input_width": 0,  # network input size, px (multiple of 8); 0 = input_scale x
+        "input_height": 0,  # native, rounded down to a multiple of 8
+        # network input / native size when input_width/height are 0. Keypoints only seed
+        # the full-resolution LK, so the detector's resolution sets where, not how well,
+        # features are tracked; the default is chosen on the train suite (docs/superpoint.md)
+        "input_scale": 1.0,
         "nms_radius": 4,  # a keypoint is the maximum of its (2r+1)^2 window, network px
         "border_px": 4,  # no keypoint this close to the edge, network px
         "threshold": 0.015,  # minimum heatmap value
@@ -73,6 +77,7 @@ class SuperPointEstimator(VelocityEstimator):
              "input_width must be 0 or a multiple of 8"),
             (c["input_height"] >= 0 and c["input_height"] % 8 == 0,
              "input_height must be 0 or a multiple of 8"),
+            (0.0 < c["input_scale"] <= 1.0, "input_scale must be in (0, 1]"),
             (c["nms_radius"] >= 0, "nms_radius must be >= 0"),
             (c["border_px"] >= 0, "border_px must be >= 0"),
             (0.0 <= c["threshold"] < 1.0, "threshold must be in [0, 1)"),
@@ -109,8 +114,9 @@ class SuperPointEstimator(VelocityEstimator):
     # ------------------------------------------------------------------ stages
     def input_size(self, width: int, height: int) -> tuple[int, int]:
         """Network input ``(w, h)`` for a ``width x height`` image."""
-        w = self.conf["input_width"] or width // 8 * 8
-        h = self.conf["input_height"] or height // 8 * 8
+        s = self.conf["input_scale"]
+        w = self.conf["input_width"] or int(width * s) // 8 * 8
+        h = self.conf["input_height"] or int(height * s) // 8 * 8
         if w < 16 or h < 16:
             raise BenchError(f"{self.name}: network input {w}x{h} is too small (>= 16x16)")
         return w, h
