@@ -23,14 +23,19 @@ garbage frames the gate rejects do not set the noise of the good ones.
 1. ``cam_feature_corr`` and ``cam_floor_px`` (the shared tracker's methods ``orb_lk``,
    ``ours``, with the outliers' pull on): the grid point minimising the mean over
    (log, method) of ``log(median NIS / 1.386)^2``;
-2. ``cam_default_px`` (what ``fpc`` gets without a covariance, ``fpc.cov_k = 0``): the
-   same on ``fpc``;
+2. ``fpc``'s own covariance (``methods.fpc.estimator.disp_covariance``): the grid point
+   ``(fpc.cov_k, fpc.cov_floor_px, fpc.cov_yaw_k)`` minimising the same objective on
+   ``fpc`` (its peak term, floor and yaw smear); ``cam_default_px`` (what a method that
+   reports nothing gets) the same on ``fpc`` without its covariance;
 3. ``cam_time_corr``: the median over all (log, method) of the lag-1 autocorrelation of
    ``e / sigma`` under those values (what the time factor stands for; not fitted to the
    NEES). The NEES that results is then reported (``fuse``), not tuned.
 
-``fpc``'s measurements are stored with ``cov_k = 1``; ``fuse --fpc-k k`` scales them by
-``k^2`` (the covariance is ``diag((k w^2 / psr)^2)``), ``k = 0`` removes them.
+``fpc``'s measurements are stored with the pieces of its covariance in ``diagnostics``
+(peak term at ``cov_k = 1``, the yaw smear at ``cov_yaw_k = 1``); ``fuse`` rebuilds it
+with the plug-in's defaults, or ``--fpc-k``, ``--fpc-floor``, ``--fpc-yaw-k`` (all 0:
+no covariance, ``cam_default_px`` applies). A subset re-measured with ``--force`` is
+recorded in the manifest's ``updates``.
 """
 
 from __future__ import annotations
@@ -81,9 +86,13 @@ def measure(args: argparse.Namespace) -> int:
     out = Path(args.out) / suite_name(args.suite)
     out.mkdir(parents=True, exist_ok=True)
     manifest = out / "manifest.json"  # what the stored measurements came from
-    if not manifest.is_file() or args.force:
-        manifest.write_text(json.dumps({"commit": git_commit(), "methods": args.methods,
-                                        "conf": args.conf or []}, indent=1))
+    entry = {"commit": git_commit(), "methods": args.methods, "conf": args.conf or []}
+    if not manifest.is_file():
+        manifest.write_text(json.dumps(entry, indent=1))
+    elif args.force:  # a re-measured subset: recorded next to the original pass
+        man = json.loads(manifest.read_text())
+        man.setdefault("updates", []).append({**entry, "match": args.match})
+        manifest.write_text(json.dumps(man, indent=1))
     method_conf: dict[str, dict[str, Any]] = {}
     for key, value in _overrides(args.conf).items():  # METHOD.KEY=VALUE
         meth, _, k = key.partition(".")
@@ -95,7 +104,7 @@ def measure(args: argparse.Namespace) -> int:
             dest = out / f"{log.name}__{info.name}.pkl"
             if dest.is_file() and not args.force:
                 continue
-            conf = {**({"cov_k": 1.0} if info.name == "fpc" else {}),
+            conf = {**(FPC_STORED if info.name == "fpc" else {}),
                     **method_conf.get(info.name, {})}
             est = info.load()(conf)
             est.reset(log.calib.camera)
@@ -114,16 +123,37 @@ def _load(path: Path) -> dict[str, Any]:
         return pickle.load(f)
 
 
-def _adjusted(rec: Mapping[str, Any], *, fpc_k: float | None,
+#: fpc's configuration for a stored pass: every covariance piece at unit weight (in
+#: ``diagnostics``), so that any weights can be applied offline (:func:`_adjusted`).
+FPC_STORED = {"cov_k": 1.0, "cov_floor_px": 0.0, "cov_yaw_k": 1.0}
+#: The keys of fpc's covariance weights.
+FPC_KEYS = ("cov_k", "cov_floor_px", "cov_yaw_k")
+
+
+def fpc_weights(k: float | None = None, floor: float | None = None,
+                yaw_k: float | None = None) -> dict[str, float]:
+    """fpc's covariance weights: the plug-in's defaults unless given."""
+    from methods.fpc.estimator import PhaseCorrelationEstimator
+
+    dc = PhaseCorrelationEstimator.default_conf
+    given = dict(zip(FPC_KEYS, (k, floor, yaw_k), strict=True))
+    return {key: float(dc[key] if given[key] is None else given[key]) for key in FPC_KEYS}
+
+
+def _adjusted(rec: Mapping[str, Any], *, fpc: Mapping[str, float] | None,
               drop_cov: bool) -> list[Measurement]:
     ms = rec["measurements"]
     if drop_cov:
         return [dataclasses.replace(m, cov_disp_px2=None, sigma_px=None) for m in ms]
-    if rec["method"] == "fpc" and fpc_k is not None:
-        if fpc_k == 0:  # the plug-in then reports no covariance (the default noise applies)
-            return [dataclasses.replace(m, cov_disp_px2=None) for m in ms]
-        return [m if m.cov_disp_px2 is None else
-                dataclasses.replace(m, cov_disp_px2=m.cov_disp_px2 * fpc_k ** 2) for m in ms]
+    if rec["method"] == "fpc" and fpc is not None:
+        from methods.fpc.estimator import disp_covariance
+
+        if any(m.valid and "cov_yaw_u_px2" not in m.diagnostics for m in ms):
+            raise SystemExit(f"{rec['log']}: a stored fpc pass without the covariance "
+                             "pieces (measured before the yaw term): re-measure it")
+        return [dataclasses.replace(m, cov_disp_px2=disp_covariance(
+            m.diagnostics, k=fpc["cov_k"], floor_px=fpc["cov_floor_px"],
+            yaw_k=fpc["cov_yaw_k"])) if m.valid else m for m in ms]
     return ms
 
 
@@ -165,12 +195,13 @@ def _consistency(res: Any, log: Any) -> dict[str, Any]:
     return out
 
 
-def fuse_one(path: str, fusion: Mapping[str, Any], fpc_k: float | None = None,
+def fuse_one(path: str, fusion: Mapping[str, Any], fpc: Mapping[str, float] | None = None,
              drop_cov: bool = False) -> dict[str, Any]:
-    """Metrics and fusion counts of one stored (log, method) under ``fusion``."""
+    """Metrics and fusion counts of one stored (log, method) under ``fusion`` (``fpc``:
+    its covariance weights, :func:`fpc_weights`)."""
     rec = _load(Path(path))
     log = open_log(rec["log"])
-    res = run_backend(log, _adjusted(rec, fpc_k=fpc_k, drop_cov=drop_cov), fusion)
+    res = run_backend(log, _adjusted(rec, fpc=fpc, drop_cov=drop_cov), fusion)
     m = {**evaluate(res, log.groundtruth), **_consistency(res, log)}
     keep = ("nees_mean", "nees_frac_in_95", "vel_rmse_mps", "meas_vel_rmse_mps", "pos_rmse_m",
             "n_cam_rejected", "n_cam_forced", "n_range_rejected", "n_range_forced",
@@ -223,16 +254,26 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     conf = {**READING_FILTER, **fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0,
             "cam_outlier_pull": False}
     floor = resolve_conf(log, conf)["cam_default_px" if drop_cov else "cam_floor_px"]
-    res = run_backend(log, _adjusted(rec, fpc_k=None, drop_cov=drop_cov), conf)
+    res = run_backend(log, _adjusted(rec, fpc=None, drop_cov=drop_cov), conf)
     z_true, ok = _truth(res, log)
     cam = log.calib.camera
     dt = np.r_[np.nan, np.diff(res.t_ns) * 1e-9]
     jd = (res.h_m / dt)[:, None] * np.array([1.0 / cam.fx, 1.0 / cam.fy])  # |diag J_d|
     B = np.einsum("fi,ij->fij", jd ** 2, np.eye(2))
-    ms = _adjusted(rec, fpc_k=None, drop_cov=drop_cov)
+    ms = _adjusted(rec, fpc=None, drop_cov=drop_cov)
     cd = np.array([np.zeros((2, 2)) if m.cov_disp_px2 is None else m.cov_disp_px2
                    for m in ms])
     A = jd[:, :, None] * cd * jd[:, None, :]
+    # fpc: its covariance's pieces at unit weight (peak term, yaw smear), for step 2
+    pk, yaw = np.zeros((len(ms), 2, 2)), np.zeros((len(ms), 2, 2))
+    for i, m in enumerate(ms):
+        g = m.diagnostics
+        if rec["method"] == "fpc" and m.valid and "cov_yaw_u_px2" in g:
+            pk[i] = np.diag([g["peak_sd_u_px"] ** 2, g["peak_sd_v_px"] ** 2])
+            yaw[i] = [[g["cov_yaw_u_px2"], g["cov_yaw_uv_px2"]],
+                      [g["cov_yaw_uv_px2"], g["cov_yaw_v_px2"]]]
+    A_pk = jd[:, :, None] * pk * jd[:, None, :]
+    Y = jd[:, :, None] * yaw * jd[:, None, :]
     n = np.array([m.n_tracked for m in ms], dtype=float)
     from bench.fusion.noise import mean_flow_pull_px
 
@@ -242,12 +283,14 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     good &= np.all(np.isfinite(res.cov_camera_mps2.reshape(-1, 4)), axis=1)
     return {"log": log.name, "method": rec["method"], "e": (res.v_camera_mps - z_true)[good],
             "base": (res.cov_camera_mps2 - floor ** 2 * B)[good], "A": A[good], "B": B[good],
-            "n": n[good], "z": res.v_camera_mps[good], "pull": pull[good]}
+            "n": n[good], "z": res.v_camera_mps[good], "pull": pull[good],
+            "A_pk": A_pk[good], "Y": Y[good]}
 
 
-def fuse_many(files: Sequence[Path], fusion: Mapping[str, Any], *, fpc_k: float | None = None,
-              drop_cov: bool = False, jobs: int = 2) -> list[dict[str, Any]]:
-    args = [(str(f), dict(fusion), fpc_k, drop_cov) for f in files]
+def fuse_many(files: Sequence[Path], fusion: Mapping[str, Any], *,
+              fpc: Mapping[str, float] | None = None, drop_cov: bool = False,
+              jobs: int = 2) -> list[dict[str, Any]]:
+    args = [(str(f), dict(fusion), fpc, drop_cov) for f in files]
     if jobs <= 1:
         return [fuse_one(*a) for a in args]
     with ProcessPoolExecutor(jobs) as pool:
@@ -264,6 +307,33 @@ MEDIAN_CHI2_2 = 1.3863
 GRID_FEATURE_CORR = (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 GRID_FLOOR_PX = (0.0, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2, 0.3)
 GRID_DEFAULT_PX = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8)
+GRID_FPC_K = (0.0, 1.0, 2.0, 3.0, 5.0, 8.0)
+GRID_FPC_FLOOR_PX = (0.0, 0.1, 0.15, 0.2, 0.25, 0.3)
+GRID_FPC_YAW_K = (0.0, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)
+
+
+def _fpc_R(d: Mapping[str, Any], k: float, floor: float, yaw_k: float) -> np.ndarray:
+    """fpc's per-frame covariance (no time factor) under these weights, from frames_one's
+    pieces: ``base + k^2 A_pk + floor^2 B + yaw_k^2 Y``."""
+    return d["base"] + k ** 2 * d["A_pk"] + floor ** 2 * d["B"] + yaw_k ** 2 * d["Y"]
+
+
+def _fpc_grid(frames: Sequence[Mapping[str, Any]]
+              ) -> tuple[tuple[float, float, float], list[dict[str, Any]]]:
+    """``(cov_k, cov_floor_px, cov_yaw_k)`` minimising the mean over logs of
+    ``log(median NIS / 1.386)^2`` (as :func:`_grid`), and the trace."""
+    trace = []
+    for k in GRID_FPC_K:
+        for f in GRID_FPC_FLOOR_PX:
+            for y in GRID_FPC_YAW_K:
+                if k == f == y == 0:
+                    continue
+                logs = [math.log(np.median(_frame_nis(d, _fpc_R(d, k, f, y))) / MEDIAN_CHI2_2)
+                        for d in frames]
+                trace.append({"x": [k, f, y], "objective": float(np.mean(np.square(logs))),
+                              "bias": float(np.mean(logs))})
+    best = min(trace, key=lambda t: t["objective"])
+    return tuple(best["x"]), trace
 
 
 def _frame_R(d: Mapping[str, Any], corr: float, floor: float) -> np.ndarray:
@@ -313,11 +383,13 @@ def calibrate(args: argparse.Namespace) -> int:
     print(f"1. cam_feature_corr {corr:g}, cam_floor_px {floor:g} "
           f"(objective {min(t['objective'] for t in t1):.3f})", flush=True)
     (_, dflt), t2 = _grid(fpc, [(0.0, x) for x in GRID_DEFAULT_PX], pull=False)
-    print(f"2. cam_default_px {dflt:g} on fpc", flush=True)
+    (fk, ff, fy), t3 = _fpc_grid(fpc)
+    print(f"2. cam_default_px {dflt:g} on fpc without its covariance; fpc's own: cov_k "
+          f"{fk:g}, cov_floor_px {ff:g}, cov_yaw_k {fy:g} "
+          f"(objective {min(t['objective'] for t in t3):.3f})", flush=True)
     per_log, lags = [], []
     for d in frames:
-        R = (_frame_R({**d, "pull": np.zeros_like(d["pull"])}, 0.0, dflt)
-             if d["method"] == "fpc" else _frame_R(d, corr, floor))
+        R = (_fpc_R(d, fk, ff, fy) if d["method"] == "fpc" else _frame_R(d, corr, floor))
         nis = _frame_nis(d, R)
         lag = _lag1(d, R)
         lags.append(lag)
@@ -328,8 +400,9 @@ def calibrate(args: argparse.Namespace) -> int:
     print(f"3. cam_time_corr {rho:.3f} (median lag-1 over {len(lags)} logs x methods)")
     out = {"suite": folder.name, "settings": base,
            "chosen": {"cam_feature_corr": corr, "cam_floor_px": floor,
-                      "cam_default_px": dflt, "cam_time_corr": round(rho, 2)},
-           "grid_tracked": t1, "grid_fpc": t2, "per_log": per_log}
+                      "cam_default_px": dflt, "cam_time_corr": round(rho, 2),
+                      "fpc.cov_k": fk, "fpc.cov_floor_px": ff, "fpc.cov_yaw_k": fy},
+           "grid_tracked": t1, "grid_fpc": t2, "grid_fpc_cov": t3, "per_log": per_log}
     print(json.dumps(out["chosen"]))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
@@ -344,12 +417,8 @@ def calibrate(args: argparse.Namespace) -> int:
 def fuse(args: argparse.Namespace) -> int:
     folder = Path(args.meas)
     methods = args.methods.split(",") if args.methods else ("orb_lk", "fpc", "ours")
-    fpc_k = args.fpc_k
-    if fpc_k is None:  # the plug-in's default (stored with cov_k = 1)
-        from methods.fpc.estimator import PhaseCorrelationEstimator
-
-        fpc_k = float(PhaseCorrelationEstimator.default_conf["cov_k"])
-    rows = fuse_many(_files(folder, methods), _overrides(args.set), fpc_k=fpc_k,
+    fpc = fpc_weights(args.fpc_k, args.fpc_floor, args.fpc_yaw_k)  # defaults unless given
+    rows = fuse_many(_files(folder, methods), _overrides(args.set), fpc=fpc,
                      drop_cov=args.drop_cov, jobs=args.jobs)
     cols = ("nees_mean", "nees_frac_in_95", "vel_rmse_mps", "meas_vel_rmse_mps",
             "n_cam_rejected", "n_cam_forced", "n_range_rejected")
@@ -381,7 +450,7 @@ def fuse(args: argparse.Namespace) -> int:
         from bench.machine import git_commit
 
         man = folder / "manifest.json"
-        rec = {"suite": folder.name, "settings": _overrides(args.set), "fpc_k": fpc_k,
+        rec = {"suite": folder.name, "settings": _overrides(args.set), "fpc": fpc,
                "drop_cov": bool(args.drop_cov),
                "commit": json.loads(man.read_text()).get("commit") if man.is_file() else None,
                "fused_commit": git_commit(),
@@ -433,8 +502,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.add_argument("--set", action="append", help="fusion.key=value (repeatable)")
         p.add_argument("--jobs", type=int, default=2)
         p.add_argument("--json")
-        p.add_argument("--fpc-k", type=float, help="fpc.cov_k (fuse: default the plug-in's; "
-                       "calibrate: given = skip step 2)")
+        if name == "fuse":
+            for opt, key in (("--fpc-k", "cov_k"), ("--fpc-floor", "cov_floor_px"),
+                             ("--fpc-yaw-k", "cov_yaw_k")):
+                p.add_argument(opt, type=float, help=f"fpc.{key} (default the plug-in's)")
         if name == "calibrate":
             p.add_argument("--store", metavar="NAME",
                            help="write the result to docs/data/fusion_NAME.json")

@@ -9,6 +9,7 @@ from skimage import data
 from skimage.registration import phase_cross_correlation
 
 from bench.errors import BenchError, ParameterError
+from bench.estimator import Frame, ImuBatch, Measurement
 from bench.logio import open_log
 from methods.fpc import PhaseCorrelationEstimator, phase_correlate, phasecorr
 from tests.conftest import make_tiny_log
@@ -185,3 +186,69 @@ def test_central_crop_reduces_yaw_smear() -> None:
         PhaseCorrelationEstimator({"crop": 0.0})
     m = run_pair(PhaseCorrelationEstimator({"min_peak": 2.0}), a, b)
     assert not m.valid and "peak" in m.diagnostics
+
+
+def _turned_pair(theta_rad: float, conf: dict) -> Measurement:
+    """fpc on a photograph and the same view turned by ``theta_rad`` about the optical
+    axis (the principal point), with a gyro that reports that turn over the interval."""
+    img = crop(data.gravel(), 96)
+    cal = calib_for(img)
+    rot = cv2.getRotationMatrix2D((cal.cx, cal.cy), np.degrees(theta_rad), 1.0)
+    turned = cv2.warpAffine(img, rot, img.shape[::-1], flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REFLECT)
+    dt = 0.01
+    w_b = np.asarray(cal.R_body_camera) @ np.array([0.0, 0.0, theta_rad / dt])
+    imu = ImuBatch(t_ns=np.array([5_000_000, 10_000_000]), gyro_body_radps=np.tile(w_b, (2, 1)),
+                   accel_body_mps2=np.tile([0.0, 0.0, 9.81], (2, 1)))
+    est = PhaseCorrelationEstimator(conf)
+    est.reset(cal)
+    est.process(frame(0, img))
+    return est.process(Frame(index=1, t_ns=10_000_000, image=turned, imu=imu, dt_s=dt))
+
+
+YAW_ONLY = {"cov_k": 0.0, "cov_floor_px": 0.0, "cov_yaw_k": 1.0, "min_psr": 0.0,
+            "min_peak": 0.0}
+
+
+def test_yaw_smear_term_grows_with_the_turn_and_vanishes_without_it() -> None:
+    small, big = _turned_pair(0.01, YAW_ONLY), _turned_pair(0.02, YAW_ONLY)
+    np.testing.assert_allclose(small.diagnostics["yaw_rad"], 0.01, rtol=1e-9)
+    assert np.trace(small.cov_disp_px2) > 0
+    np.testing.assert_allclose(big.cov_disp_px2, 4 * small.cov_disp_px2, rtol=1e-9)
+    still = _turned_pair(0.0, YAW_ONLY)
+    np.testing.assert_allclose(still.cov_disp_px2, 0.0, atol=1e-15)
+    # the rotational flow's second moments over the crop: without a window, those of
+    # the pixel grid about the centre, ((n^2 - 1) / 12 per axis)
+    flat = _turned_pair(0.02, {**YAW_ONLY, "window": "none", "crop": 1.0})
+    h, w = crop(data.gravel(), 96).shape
+    np.testing.assert_allclose(np.diag(flat.cov_disp_px2),
+                               0.02 ** 2 * np.array([(h * h - 1) / 12, (w * w - 1) / 12]),
+                               rtol=1e-9)
+    # a turn of 0.05 rad moves the crop's rim by several px: the single shift then
+    # misses by more than the peak term says, and within the smear's spread
+    turn = _turned_pair(0.05, {**YAW_ONLY, "cov_k": 1.0})
+    peak_only = _turned_pair(0.05, {**YAW_ONLY, "cov_k": 1.0, "cov_yaw_k": 0.0})
+    e = turn.disp_px  # the true shift is 0
+    assert e @ np.linalg.solve(peak_only.cov_disp_px2, e) > 9.0
+    assert e @ np.linalg.solve(turn.cov_disp_px2, e) < 9.0
+
+
+def test_covariance_terms_add_and_switch_off() -> None:
+    from methods.fpc.estimator import disp_covariance
+
+    m = _turned_pair(0.02, {"cov_k": 2.0, "cov_floor_px": 0.3, "cov_yaw_k": 0.5,
+                            "min_psr": 0.0, "min_peak": 0.0})
+    d = m.diagnostics
+    want = (np.diag([(2 * d["peak_sd_u_px"]) ** 2 + 0.09, (2 * d["peak_sd_v_px"]) ** 2 + 0.09])
+            + 0.25 * np.array([[d["cov_yaw_u_px2"], d["cov_yaw_uv_px2"]],
+                               [d["cov_yaw_uv_px2"], d["cov_yaw_v_px2"]]]))
+    np.testing.assert_allclose(m.cov_disp_px2, want, rtol=1e-12)
+    np.testing.assert_allclose(disp_covariance(d, k=2.0, floor_px=0.3, yaw_k=0.5), want)
+    assert disp_covariance(d, k=0.0, floor_px=0.0, yaw_k=0.0) is None
+    # no IMU samples: no turn is known, the yaw term is left out (not guessed)
+    plain = run_pair(PhaseCorrelationEstimator({"cov_k": 0.0, "cov_floor_px": 0.3}),
+                     crop(data.gravel()), shifted(data.gravel(), 1.5, 0.5))
+    assert np.isnan(plain.diagnostics["yaw_rad"])
+    np.testing.assert_allclose(plain.cov_disp_px2, 0.09 * np.eye(2))
+    with pytest.raises(ParameterError, match="cov_yaw_k"):
+        PhaseCorrelationEstimator({"cov_yaw_k": -1.0})

@@ -260,16 +260,19 @@ def test_fpc_covariance_from_peak_width_and_psr():
     def noisy(x: np.ndarray, s: float) -> np.ndarray:
         return np.clip(x + rng.normal(0, s, x.shape), 0, 255).astype(np.uint8)
 
-    clean = run_pair(PhaseCorrelationEstimator({"cov_k": 1.0}), a, b)
-    grainy = run_pair(PhaseCorrelationEstimator({"cov_k": 1.0}), noisy(a, 40), noisy(b, 40))
+    peak = {"cov_floor_px": 0.0, "cov_yaw_k": 0.0}  # the peak term alone
+    clean = run_pair(PhaseCorrelationEstimator({**peak, "cov_k": 1.0}), a, b)
+    grainy = run_pair(PhaseCorrelationEstimator({**peak, "cov_k": 1.0}), noisy(a, 40),
+                      noisy(b, 40))
     for m in (clean, grainy):
         d = m.diagnostics
         want = np.diag([(d["width2_u_px2"] / d["psr"]) ** 2, (d["width2_v_px2"] / d["psr"]) ** 2])
         np.testing.assert_allclose(m.cov_disp_px2, want, rtol=1e-9)
     assert np.trace(grainy.cov_disp_px2) > 2 * np.trace(clean.cov_disp_px2)  # lower PSR
-    k3 = run_pair(PhaseCorrelationEstimator({"cov_k": 3.0}), a, b)
+    k3 = run_pair(PhaseCorrelationEstimator({**peak, "cov_k": 3.0}), a, b)
     np.testing.assert_allclose(k3.cov_disp_px2, 9 * clean.cov_disp_px2, rtol=1e-9)
-    assert run_pair(PhaseCorrelationEstimator({"cov_k": 0.0}), a, b).cov_disp_px2 is None
+    assert run_pair(PhaseCorrelationEstimator({**peak, "cov_k": 0.0}), a,
+                    b).cov_disp_px2 is None
 
 
 def test_interval_mean_offset_is_half_the_velocity_change_at_constant_accel():

@@ -49,8 +49,10 @@ def _f(x: Any, digits: int = 3) -> str:
 def _settings(d: Mapping[str, Any]) -> str:
     s = ", ".join(f"{k}={v}" for k, v in sorted(d.get("settings", {}).items())) or "defaults"
     extra = []
-    if d.get("fpc_k") is not None:
+    if d.get("fpc_k") is not None:  # before fpc's covariance had its yaw and floor terms
         extra.append(f"fpc.cov_k={d['fpc_k']:g}")
+    if d.get("fpc") is not None:
+        extra.append("fpc " + ", ".join(f"{k}={v:g}" for k, v in sorted(d["fpc"].items())))
     if d.get("drop_cov"):
         extra.append("covariances removed")
     return s + (f" ({', '.join(extra)})" if extra else "")

@@ -38,12 +38,28 @@ class PhaseCorrelationEstimator(VelocityEstimator):
     ``peak`` (correlation energy within 1 px of the peak, about 1 for a pure translation);
     the measurement is valid when ``psr >= min_psr`` and ``peak >= min_peak``.
     ``sigma_px`` is ``sigma_k_px / psr`` per axis when ``sigma_k_px > 0``, else None.
-    ``cov_disp_px2`` is ``diag((cov_k w^2 / psr)^2)`` (full-resolution px^2, ``w^2`` the
-    squared peak width per axis, :class:`~methods.fpc.phasecorr.PeakResult`) when
-    ``cov_k > 0``: a parabola through the peak and its neighbours, each with noise of
-    the sidelobes' std ``C(0) / psr``, places its vertex within ``w^2 / (sqrt(2) psr)``;
-    ``cov_k`` absorbs the constant; 0 by default (not calibrated: at 1 it was
-    overconfident on flights, docs/backend.md).
+    ``cov_disp_px2`` (:func:`disp_covariance`, docs/backend.md "fpc"): three terms,
+
+    * the peak: ``diag((cov_k w^2 / psr)^2)`` (``w^2`` the squared peak width per axis,
+      :class:`~methods.fpc.phasecorr.PeakResult`): a parabola through the peak and its
+      neighbours, each with noise of the sidelobes' std ``C(0) / psr``, places its vertex
+      within ``w^2 / (sqrt(2) psr)``; ``cov_k`` absorbs the constant;
+    * the yaw smear (``cov_yaw_k``): one shift cannot follow a rotation about the optical
+      axis. Over the frame interval the camera turns by ``theta = w_c,z dt`` (the gyro's
+      mean rate over the frame's IMU samples, in the camera frame), so the crop's content
+      moves by ``theta (-(y - c_y), x - c_x)`` besides the shift; the correlation surface
+      is the histogram of those displacements weighted by the window's square, and its
+      peak lies within that spread: ``cov_yaw_k^2 theta^2 [[M_yy, -M_xy], [-M_xy, M_xx]]``,
+      ``M`` the window^2-weighted second moments of the crop's pixels about the principal
+      point (full-resolution px^2, computed once per camera), ``cov_yaw_k`` the fraction
+      of that spread the peak wanders over (1: all of it);
+    * a floor ``cov_floor_px^2 I``: what neither sees (the sub-pixel estimator's bias,
+      perspective across the crop).
+
+    ``cov_k``, ``cov_floor_px`` and ``cov_yaw_k`` are calibrated on the train suite
+    against the truth (``scripts/fusion_calibrate.py calibrate``); all three 0: no covariance (the
+    back-end's ``cam_default_px`` applies). ``diagnostics`` carries the pieces
+    (``yaw_rad``, ``cov_yaw_*_px2``) so that a stored pass can be re-weighted offline.
     ``crop`` keeps the central part of the image: under yaw the flow grows with the
     distance from the centre and smears the peak, so a smaller field of view can win.
     No ``points_px``: the back-end derotates with the first-order model (eq. 17-18).
@@ -61,10 +77,12 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         "min_psr": 8.0,  # validity: peak-to-sidelobe ratio at least this
         "min_peak": 0.15,  # validity: correlation energy near the peak at least this
         "sigma_k_px": 0.0,  # sigma_px = sigma_k_px / psr; 0 = report no sigma
-        # cov_disp_px2 = diag((cov_k w^2 / psr)^2); 0 = none (the back-end's
-        # cam_default_px applies). Off by default: k = 1 was overconfident on flights
-        # (yaw and perspective errors the peak does not predict; docs/backend.md)
-        "cov_k": 0.0,
+        # cov_disp_px2 (disp_covariance): the peak term diag((cov_k w^2 / psr)^2), the yaw
+        # smear from the gyro (times cov_yaw_k^2), a floor cov_floor_px^2 I; the three
+        # calibrated on the train suite against the truth (docs/backend.md)
+        "cov_k": 3.0,
+        "cov_floor_px": 0.2,
+        "cov_yaw_k": 0.6,
     }
 
     def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
@@ -80,6 +98,8 @@ class PhaseCorrelationEstimator(VelocityEstimator):
             (c["min_psr"] >= 0, "min_psr must be >= 0"),
             (c["sigma_k_px"] >= 0, "sigma_k_px must be >= 0"),
             (c["cov_k"] >= 0, "cov_k must be >= 0"),
+            (c["cov_floor_px"] >= 0, "cov_floor_px must be >= 0"),
+            (c["cov_yaw_k"] >= 0, "cov_yaw_k must be >= 0"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -89,6 +109,7 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         self._window: np.ndarray | None = None
         self._window_sum: float | None = None
         self._maps: tuple[np.ndarray, np.ndarray] | None = None
+        self._moments: np.ndarray | None = None
 
     def reset(self, calib: CameraCalib) -> None:
         super().reset(calib)
@@ -97,6 +118,7 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         self._window = None
         self._window_sum = None
         self._maps = None
+        self._moments = None
         if calib.has_distortion:
             # remap maps of the crop only: ideal crop pixel -> distorted source pixel
             (y0, x0, ch, cw) = self._crop_box((calib.height, calib.width))
@@ -144,6 +166,8 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         if self._window is None and self.conf["window"] == "hann":
             self._window = phasecorr.hann_window(img.shape)
             self._window_sum = float(self._window.sum(dtype=np.float64))
+        if self._moments is None:
+            self._moments = self._crop_moments(frame.image.shape, img.shape)
         F_cur = phasecorr.spectrum(img, self._window, self._window_sum)
         F_prev, self._F_prev = self._F_prev, F_cur
         if F_prev is None:
@@ -155,13 +179,66 @@ class PhaseCorrelationEstimator(VelocityEstimator):
                                  upsample_factor=self.conf["upsample_factor"])
         disp = pk.shift_px * self.conf["downscale"]
         s = self.conf["downscale"]
+        # the peak term's 1-sigma at cov_k = 1 in full-resolution px: w^2 / psr at the
+        # processed resolution, times the downscale
+        sd = pk.width2_px2 * s / pk.psr
         diag = {"psr": pk.psr, "peak": pk.peak, "width2_u_px2": float(pk.width2_px2[0]) * s * s,
-                "width2_v_px2": float(pk.width2_px2[1]) * s * s}
+                "width2_v_px2": float(pk.width2_px2[1]) * s * s,
+                "peak_sd_u_px": float(sd[0]), "peak_sd_v_px": float(sd[1])}
+        theta = self._yaw_rad(frame)
+        yaw = theta ** 2 * self._moments if np.isfinite(theta) else np.zeros((2, 2))
+        diag.update(yaw_rad=theta, cov_yaw_u_px2=float(yaw[0, 0]),
+                    cov_yaw_v_px2=float(yaw[1, 1]), cov_yaw_uv_px2=float(yaw[0, 1]))
         if pk.psr < self.conf["min_psr"] or pk.peak < self.conf["min_peak"]:
             return Measurement.invalid(frame.t_ns, diagnostics=diag)
         k = self.conf["sigma_k_px"]
         sigma = np.full(2, k / pk.psr) if k > 0 else None
-        ck = self.conf["cov_k"]
-        cov = np.diag((ck * pk.width2_px2 * s / pk.psr) ** 2) if ck > 0 else None
+        cov = disp_covariance(diag, k=self.conf["cov_k"], floor_px=self.conf["cov_floor_px"],
+                              yaw_k=self.conf["cov_yaw_k"])
         return Measurement(t_ns=frame.t_ns, valid=True, disp_px=disp, sigma_px=sigma,
                            cov_disp_px2=cov, diagnostics=diag)
+
+    def _yaw_rad(self, frame: Frame) -> float:
+        """``theta = w_c,z dt``: the camera's turn about its optical axis since the last
+        frame, from the mean gyro rate of the frame's IMU samples (NaN without them)."""
+        imu = frame.imu
+        if len(imu) == 0 or not frame.dt_s:
+            return float("nan")
+        w_b = np.asarray(imu.gyro_body_radps, dtype=np.float64).reshape(-1, 3).mean(axis=0)
+        R_bc = np.asarray(self.calib.R_body_camera, dtype=np.float64)
+        return float((R_bc.T @ w_b)[2] * frame.dt_s)
+
+    def _crop_moments(self, shape: tuple[int, int], small: tuple[int, int]) -> np.ndarray:
+        """``(2, 2)`` ``[[M_yy, -M_xy], [-M_xy, M_xx]]``, full-resolution px^2: the
+        window^2-weighted second moments of the crop's pixels about the principal point
+        (the weight each pixel has in the cross-power spectrum; uniform without a
+        window). ``theta^2`` times it is the rotational flow's spread over the crop."""
+        s = self.conf["downscale"]
+        y0, x0, _, _ = self._crop_box(shape)
+        h, w = small
+        # centre of each processed pixel in full-resolution image coordinates
+        xs = x0 + s * np.arange(w) + 0.5 * (s - 1) - self.calib.cx
+        ys = y0 + s * np.arange(h) + 0.5 * (s - 1) - self.calib.cy
+        wt = np.ones(small) if self._window is None else np.square(self._window, dtype=np.float64)
+        wt = wt / wt.sum()
+        mxx = float(wt.sum(axis=0) @ xs ** 2)
+        myy = float(wt.sum(axis=1) @ ys ** 2)
+        mxy = float(ys @ wt @ xs)
+        return np.array([[myy, -mxy], [-mxy, mxx]])
+
+
+def disp_covariance(diagnostics: Mapping[str, float], *, k: float, floor_px: float,
+                    yaw_k: float) -> np.ndarray | None:
+    """``(2, 2)`` px^2 covariance of ``disp_px`` from a frame's ``diagnostics``: the peak
+    term ``diag((k w^2 / psr)^2)`` (``peak_sd_*_px``: ``w^2 / psr`` in full-resolution
+    px), ``floor_px^2 I`` and the yaw smear ``yaw_k^2 cov_yaw_*_px2``; None when all
+    three are 0 (class docstring)."""
+    if k <= 0 and floor_px <= 0 and yaw_k <= 0:
+        return None
+    d = diagnostics
+    sd = np.array([d["peak_sd_u_px"], d["peak_sd_v_px"]], dtype=np.float64)
+    cov = np.diag((k * sd) ** 2 + floor_px ** 2)
+    if yaw_k > 0:
+        cov = cov + yaw_k ** 2 * np.array([[d["cov_yaw_u_px2"], d["cov_yaw_uv_px2"]],
+                              [d["cov_yaw_uv_px2"], d["cov_yaw_v_px2"]]])
+    return cov
