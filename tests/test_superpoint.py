@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import OrderedDict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -258,7 +259,7 @@ needs_weights = pytest.mark.skipif(not weights.SHIPPED_PATH.exists(),
 
 @needs_weights
 def test_estimator_lk_recovers_known_displacement(tmp_path):
-    est, ms, cam = _run({"backend": "torch", "threads": 1}, tmp_path)
+    est, ms, cam = _run({"backend": "torch", "threads": 1, "input_scale": 1.0}, tmp_path)
     assert not ms[0].valid and all(m.valid for m in ms[1:])
     disp = np.array([m.disp_px for m in ms[1:]])
     np.testing.assert_allclose(disp, np.tile(_expected_disp(cam), (len(disp), 1)), atol=0.05)
@@ -286,7 +287,8 @@ def test_estimator_input_resolution(tmp_path):
     assert all(m.valid for m in ms[1:])
     disp = np.array([m.disp_px for m in ms[1:]])
     np.testing.assert_allclose(disp, np.tile(_expected_disp(cam), (len(disp), 1)), atol=0.05)
-    _, ms, _ = _run({"track": "match", "backend": "torch", "threads": 1}, tmp_path / "m")
+    _, ms, _ = _run({"track": "match", "backend": "torch", "threads": 1, "input_scale": 1.0},
+                    tmp_path / "m")
     assert all(m.valid for m in ms[1:])  # accuracy of matching: see docs/superpoint.md
 
 
@@ -398,3 +400,15 @@ def test_shipped_weights_are_the_recorded_file():
     assert info.known_as is not None and "shipped" in info.known_as, (
         "shipped weights changed: update weights.KNOWN_SHA256 and the model card")
     assert info.meta["phases"]["joint"]["steps"] > 0
+
+
+def test_input_size_defaults_are_the_train_sweeps_choice():
+    import json
+
+    from methods.superpoint import SuperPointEstimator
+
+    data = json.loads((Path(__file__).resolve().parent.parent / "docs" / "data"
+                       / "superpoint_scale.json").read_text())
+    chosen = data["rows"][data["chosen"]]
+    conf = SuperPointEstimator().conf
+    assert {a: conf[a] for a in data["axes"]} == {a: chosen[a] for a in data["axes"]}

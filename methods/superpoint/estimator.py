@@ -52,7 +52,7 @@ class SuperPointEstimator(VelocityEstimator):
         # network input / native size when input_width/height are 0. Keypoints only seed
         # the full-resolution LK, so the detector's resolution sets where, not how well,
         # features are tracked; the default is chosen on the train suite (docs/superpoint.md)
-        "input_scale": 1.0,
+        "input_scale": 0.5,
         "nms_radius": 4,  # a keypoint is the maximum of its (2r+1)^2 window, network px
         "border_px": 4,  # no keypoint this close to the edge, network px
         "threshold": 0.015,  # minimum heatmap value
