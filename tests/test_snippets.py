@@ -29,6 +29,7 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "lk-at-speed-default": "python scripts/lk_at_speed.py --doc",
                     "baseline-overhead": "python scripts/time_baselines.py --doc",
                     "rlof-sweep": "python scripts/rlof_sweep.py --doc",
+                    "superpoint-scale": "python scripts/superpoint_scale.py --doc",
                     "distortion": "python scripts/distortion_table.py --doc",
                     **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "
                        "docs/backend.md" for n in ("calibration", "train", "train-v03",
