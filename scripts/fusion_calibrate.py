@@ -450,9 +450,10 @@ def fuse(args: argparse.Namespace) -> int:
         from bench.machine import git_commit
 
         man = folder / "manifest.json"
+        mf = json.loads(man.read_text()) if man.is_file() else {}
         rec = {"suite": folder.name, "settings": _overrides(args.set), "fpc": fpc,
-               "drop_cov": bool(args.drop_cov),
-               "commit": json.loads(man.read_text()).get("commit") if man.is_file() else None,
+               "drop_cov": bool(args.drop_cov), "commit": mf.get("commit"),
+               "remeasured": [f"{u['methods']} at {u['commit']}" for u in mf.get("updates", [])],
                "fused_commit": git_commit(),
                "rows": sorted(rows, key=lambda r: (r["method"], r["log"]))}
         dest = data_path(args.store)

@@ -34,7 +34,10 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "
                        "docs/backend.md" for n in ("calibration", "train", "train-v03",
                                                    "train-logs", "default-v02",
-                                                   "default-v03")}}
+                                                   "default-v03", "train-fpc",
+                                                   "train-fpc-nocov-summary",
+                                                   "train-fpc-yaw", "train-norecover",
+                                                   "train-norecover-summary")}}
 
 
 def _run_blocks() -> list[tuple[str, str, dict[str, str], str, str]]:

@@ -81,8 +81,8 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         # smear from the gyro (times cov_yaw_k^2), a floor cov_floor_px^2 I; the three
         # calibrated on the train suite against the truth (docs/backend.md)
         "cov_k": 3.0,
-        "cov_floor_px": 0.2,
-        "cov_yaw_k": 0.6,
+        "cov_floor_px": 0.15,
+        "cov_yaw_k": 0.7,
     }
 
     def __init__(self, conf: Mapping[str, Any] | None = None) -> None:
