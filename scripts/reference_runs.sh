@@ -13,8 +13,9 @@ BENCH=${BENCH:-.venv/bin/bench}
 SUITES=("$@")
 [ ${#SUITES[@]} -eq 0 ] && SUITES=(default hard)
 CONTROLS=sel_random,sel_response,sel_mineig,sel_grid,sel_oracle
-# Cheap baselines run everywhere; superpoint (about 0.4 s/frame here) and rlof only on the
-# default suite, where `--methods all` is the main job.
+# Cheap baselines run everywhere; superpoint (about 0.1 s/frame here at its half-resolution
+# default) on the default and hard suites; rlof on the default suite, where `--methods all`
+# is the main job.
 BASELINES=orb_lk,fpc,shitomasi_lk,px4flow,dis
 for suite in "${SUITES[@]}"; do
     out=reports/$suite
@@ -22,9 +23,10 @@ for suite in "${SUITES[@]}"; do
         "$BENCH" run --methods all --suite "$suite" --out "$out" --no-progress --no-report \
             || [ $? -eq 3 ]
     else
-        # thesis: the selection question on 24 logs; hard: 30-120 Hz, where superpoint
-        # alone would take most of the run on 2 cores.
-        "$BENCH" run --methods $BASELINES,ours,$CONTROLS --suite "$suite" --out "$out" \
+        # thesis: the selection question on 24 logs (10680 frames: superpoint would add
+        # about 20 minutes on 2 cores); hard: 30-120 Hz.
+        extra=""; [ "$suite" = hard ] && extra=",superpoint"
+        "$BENCH" run --methods $BASELINES,ours,$CONTROLS$extra --suite "$suite" --out "$out" \
             --no-progress --no-report || [ $? -eq 3 ]
     fi
     # The spread the selection verdicts use: ours over its 3 training seeds (trial i runs
@@ -40,7 +42,7 @@ for suite in "${SUITES[@]}"; do
     "$BENCH" report "reports/reference/$suite" --quiet --out "reports/reference/$suite/report"
     "$BENCH" report "reports/reference/$suite" --snippet README.md --quiet
     "$BENCH" report "reports/reference/$suite" --snippet docs/ours.md --quiet
-    # docs/superpoint.md has a default-suite block only (the hard suite runs no superpoint)
+    # docs/superpoint.md has a default-suite block only
     if [ "$suite" = default ]; then
         "$BENCH" report "reports/reference/$suite" --snippet docs/superpoint.md --quiet
     fi
