@@ -39,6 +39,17 @@ def test_rows_summarise_the_stored_tau_series(run_dir: Path, tmp_path: Path) -> 
         assert tau[i + 1] == pytest.approx(want, abs=1e-4)
 
 
+def test_a_pass_refused_under_other_fusion_settings_is_one_row(tmp_path: Path) -> None:
+    log = make_tiny_log(tmp_path, n_frames=6)
+    run = tmp_path / "run"
+    args = ["run", "--methods", "ours", "--suite", str(log), "--out", str(run),
+            "--no-progress", "--warmup", "0", "--no-report"]
+    assert main(args) == 0
+    assert main([*args, "--set", "fusion.cam_time_corr=0.1"]) == 0  # re-fused, same pass
+    assert len(list((run / "results").glob("*.json"))) == 2
+    assert len(trace.log_rows(run)) == 1
+
+
 def test_json_doc_and_figure_round_trip(run_dir: Path, tmp_path: Path) -> None:
     doc = tmp_path / "doc.md"
     doc.write_text("x\n<!-- bench:results tau -->\nold\n<!-- bench:results-end tau -->\ny\n")

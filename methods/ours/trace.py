@@ -33,11 +33,14 @@ def log_rows(run_dir: Path, method: str = "ours") -> list[dict[str, Any]]:
 
     store = ResultStore(run_dir)
     rows = []
-    for p in sorted((run_dir / "results").glob("*.json")):
+    seen: set[str] = set()  # front-end passes: a pass re-fused under new fusion settings
+    for p in sorted((run_dir / "results").glob("*.json")):  # is in two results, one tau
         res = store.get(p.stem)
         if (res is None or res.get("status") != "ok" or res["method"]["name"] != method
-                or res.get("trial") or not store.series_path(p.stem).is_file()):
+                or res.get("trial") or not store.series_path(p.stem).is_file()
+                or res.get("mkey", p.stem) in seen):
             continue
+        seen.add(res.get("mkey", p.stem))
         z = store.load_series(p.stem)
         if "diag_tau" not in z:
             continue
