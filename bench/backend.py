@@ -55,8 +55,8 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # spread, the pull nor the feature correlation below carry. The train-suite fit
     # against the truth chose none (scripts/fusion_calibrate.py calibrate, docs/backend.md)
     "cam_floor_px": 0.0,
-    # disp_px 1-sigma (px) for a method that reports neither covariance nor sigma_px
-    # (fpc with cov_k = 0): fitted on the train suite against the truth
+    # disp_px 1-sigma (px) for a method that reports neither covariance nor sigma_px:
+    # fitted on the train suite against the truth, on fpc with its own covariance off
     "cam_default_px": 0.3,
     # add the pull of the features that disagree with the rest (a moving object, clutter,
     # a shadow) on the mean flow, p p^T, to a method's disp_px covariance, from its

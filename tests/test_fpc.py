@@ -252,3 +252,18 @@ def test_covariance_terms_add_and_switch_off() -> None:
     np.testing.assert_allclose(plain.cov_disp_px2, 0.09 * np.eye(2))
     with pytest.raises(ParameterError, match="cov_yaw_k"):
         PhaseCorrelationEstimator({"cov_yaw_k": -1.0})
+
+
+def test_a_stored_pass_re_weighted_offline_equals_the_plug_in() -> None:
+    """scripts/fusion_calibrate.py stores fpc with every covariance piece at unit weight
+    and rebuilds the covariance for any weights: the same as the plug-in run with them."""
+    from scripts.fusion_calibrate import FPC_STORED, _adjusted, fpc_weights
+
+    stored = _turned_pair(0.03, {**FPC_STORED, "min_psr": 0.0, "min_peak": 0.0})
+    rec = {"method": "fpc", "log": "x", "measurements": [stored]}
+    for w in (fpc_weights(), fpc_weights(1.0, 0.3, 0.0), fpc_weights(0.0, 0.0, 1.0)):
+        direct = _turned_pair(0.03, {**w, "min_psr": 0.0, "min_peak": 0.0})
+        (rebuilt,) = _adjusted(rec, fpc=w, drop_cov=False)
+        np.testing.assert_allclose(rebuilt.cov_disp_px2, direct.cov_disp_px2, rtol=1e-12)
+    (bare,) = _adjusted(rec, fpc=fpc_weights(0.0, 0.0, 0.0), drop_cov=False)
+    assert bare.cov_disp_px2 is None
