@@ -63,11 +63,15 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # per-feature data (bench.fusion.noise.mean_flow_pull_px): the robust spread leaves
     # those features out, the mean (eq. 15) does not
     "cam_outlier_pull": True,
+    # add the mean-median gap g g^T (bench.backend.median_gap_px): the pull of a
+    # coherent group too small a step from the rest for the outlier threshold (box tops,
+    # highlights, a shadow edge) on the mean; the median of the residuals does not move
+    "cam_median_gap": True,
     # correlation c between two tracked features' flow errors (a shared LK bias, blur,
     # the flat-floor model): the mean of N flows then has variance
     # S ((1 - c) / N + c), not S / N; applied to a cov_disp_px2 of n_tracked features
     # (calibrated on the train suite against the truth, docs/backend.md)
-    "cam_feature_corr": 0.25,
+    "cam_feature_corr": 0.2,
     # lag-1 autocorrelation rho of the flow error from frame to frame: a filter that
     # averages K frames sees the variance (1 + rho) / (1 - rho) / K, not 1 / K, so the
     # displacement covariance is inflated by that factor (the train suite's median
@@ -520,6 +524,9 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
                 if c["cam_outlier_pull"] and m.points_px is not None and m.flow_px is not None:
                     p = mean_flow_pull_px(m.points_px, m.flow_px)
                     cov_d = cov_d + np.outer(p, p)
+                if c["cam_median_gap"] and m.points_px is not None and m.flow_px is not None:
+                    gap = median_gap_px(m.points_px, m.flow_px)
+                    cov_d = cov_d + np.outer(gap, gap)
             g = time_corr_factor(c["cam_time_corr"])
             if np.all(np.isfinite(z)):
                 cov = camera_velocity_cov(
@@ -535,6 +542,24 @@ def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any]
         st["n_cam_invalid"] += 1
         return None, None
     return z, cov
+
+
+def median_gap_px(points_px: np.ndarray, flow_px: np.ndarray) -> np.ndarray:
+    """``(2,)`` px: the mean flow (eq. 15) minus the robust centre of the flows, the
+    median of their residuals about the least-squares affine field (whose mean is the
+    mean flow's own). A coherent group of ``eps N`` features displaced by ``Delta`` from
+    the rest pulls the mean by ``eps Delta`` and the median by less (the median follows
+    the group only until it leaves the bulk's spread), whether or not the group clears
+    the outlier threshold of :func:`mean_flow_pull_px`: the gap is the part of the pull
+    the median does not follow, a lower bound on it. For symmetric noise it is of the
+    order of the mean's own sigma. Zero for ``N <= 6``."""
+    from bench.fusion.noise import AFFINE_DOF, _affine_residuals
+
+    pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    flow = np.asarray(flow_px, dtype=np.float64).reshape(-1, 2)
+    if len(flow) <= 2 * AFFINE_DOF:
+        return np.zeros(2)
+    return -np.median(_affine_residuals(pts, flow)[:2], axis=1)
 
 
 def feature_corr_factor(n: int, corr: float) -> float:

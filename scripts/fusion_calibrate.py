@@ -252,7 +252,7 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     # gyro-bias and attitude estimates, which enter z, go wrong); the floor is then
     # taken out of the covariance again
     conf = {**READING_FILTER, **fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0,
-            "cam_outlier_pull": False}
+            "cam_outlier_pull": False, "cam_median_gap": False}
     floor = resolve_conf(log, conf)["cam_default_px" if drop_cov else "cam_floor_px"]
     res = run_backend(log, _adjusted(rec, fpc=None, drop_cov=drop_cov), conf)
     z_true, ok = _truth(res, log)
@@ -279,11 +279,17 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
 
     pull = np.array([np.zeros(2) if m.flow_px is None or m.points_px is None else
                      mean_flow_pull_px(m.points_px, m.flow_px) for m in ms]) * jd
+    from bench.backend import median_gap_px
+
+    # the mean-median gap, where the back-end adds it (cam_median_gap)
+    use_gap = resolve_conf(log, fusion)["cam_median_gap"]
+    gap = np.array([np.zeros(2) if not use_gap or m.flow_px is None or m.points_px is None
+                    else median_gap_px(m.points_px, m.flow_px) for m in ms]) * jd
     good = ok & np.all(np.isfinite(res.v_camera_mps), axis=1) & np.isfinite(res.h_m)
     good &= np.all(np.isfinite(res.cov_camera_mps2.reshape(-1, 4)), axis=1)
     return {"log": log.name, "method": rec["method"], "e": (res.v_camera_mps - z_true)[good],
             "base": (res.cov_camera_mps2 - floor ** 2 * B)[good], "A": A[good], "B": B[good],
-            "n": n[good], "z": res.v_camera_mps[good], "pull": pull[good],
+            "n": n[good], "z": res.v_camera_mps[good], "pull": pull[good], "gap": gap[good],
             "A_pk": A_pk[good], "Y": Y[good]}
 
 
@@ -338,8 +344,10 @@ def _fpc_grid(frames: Sequence[Mapping[str, Any]]
 
 def _frame_R(d: Mapping[str, Any], corr: float, floor: float) -> np.ndarray:
     """The per-frame covariance (no time factor) with these values, from frames_one's
-    pieces: ``base + c (n - 1) A + floor^2 B + p p^T``."""
+    pieces: ``base + c (n - 1) A + floor^2 B + p p^T + g g^T`` (``g`` the mean-median
+    gap, zero unless ``cam_median_gap``)."""
     pp = np.einsum("fi,fj->fij", d["pull"], d["pull"])
+    pp = pp + np.einsum("fi,fj->fij", d["gap"], d["gap"])
     return (d["base"] + corr * np.maximum(d["n"] - 1, 0)[:, None, None] * d["A"]
             + floor ** 2 * d["B"] + pp)
 
@@ -360,7 +368,8 @@ def _grid(frames: Sequence[Mapping[str, Any]], points: Sequence[tuple[float, flo
     for corr, floor in points:
         logs = []
         for d in frames:
-            dd = d if pull else {**d, "pull": np.zeros_like(d["pull"])}
+            dd = d if pull else {**d, "pull": np.zeros_like(d["pull"]),
+                                 "gap": np.zeros_like(d["gap"])}
             logs.append(math.log(np.median(_frame_nis(dd, _frame_R(dd, corr, floor)))
                                  / MEDIAN_CHI2_2))
         trace.append({"x": [corr, floor], "objective": float(np.mean(np.square(logs))),

@@ -16,7 +16,8 @@ from bench.metrics import nees_per_sample
 
 #: The tests' filter: thesis derotation of the mean flow, no floor (PROP), none of the
 #: terms unless a test turns it on.
-BASE = {**PROP, "cam_outlier_pull": False, "cam_feature_corr": 0.0, "cam_time_corr": 0.0}
+BASE = {**PROP, "cam_outlier_pull": False, "cam_feature_corr": 0.0, "cam_time_corr": 0.0,
+        "cam_median_gap": False}
 
 
 def _features(rng: np.random.Generator, disp: np.ndarray, n: int = 200, sigma: float = 0.3,
@@ -70,17 +71,21 @@ def test_a_moving_object_is_covered_by_the_pull_term():
     """A moving object under 15 % of the features for 40 frames, 20 px faster than the
     floor, biases the mean flow by 3 px: without the pull term the filter follows it
     at the spread's confidence (0.07 px) and its NEES leaves the band; with it the
-    filter stays in band."""
-    nees = {"pull": [], "none": []}
+    filter stays in band. The mean-median gap alone (the pull off) covers it too: the
+    object's features are far from the floor's, so the median stays with the floor."""
+    nees = {"pull": [], "none": [], "gap": []}
     for seed in range(3):
         log, ms = _disp_log(seed, lambda k: 0.0, duration_s=5.0)
         feats = _with_features(log, ms, seed, range(40, 80), np.array([20.0, 0.0]))
-        for name, on in (("pull", True), ("none", False)):
-            res = run_backend(log, feats, {**BASE, "cam_outlier_pull": on})
+        for name, on, gap in (("pull", True, False), ("none", False, False),
+                              ("gap", False, True)):
+            res = run_backend(log, feats, {**BASE, "cam_outlier_pull": on,
+                                           "cam_median_gap": gap})
             nees[name].append(np.nanmean(nees_per_sample(res.estimate, log.groundtruth,
                                                          res.P)[10:]))
-    pull, none = np.mean(nees["pull"]), np.mean(nees["none"])
+    pull, none, gap = (np.mean(nees[k]) for k in ("pull", "none", "gap"))
     assert 0.5 * 9 < pull < 2 * 9, nees
+    assert 0.5 * 9 < gap < 2 * 9, nees
     assert none > 2 * 9, nees
 
 

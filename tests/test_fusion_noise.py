@@ -289,3 +289,30 @@ def test_interval_mean_offset_is_half_the_velocity_change_at_constant_accel():
     np.testing.assert_allclose(ekf.interval_mean_offset(), a * T / 2, atol=1e-12)
     ekf.reset_interval()
     assert np.all(ekf.interval_mean_offset() == 0.0)
+
+
+def test_median_gap_sees_a_coherent_group_below_the_outlier_threshold():
+    """A third of the features (box tops, a highlight) displaced by 2 sigma from the
+    floor's flow: too close to be outliers, so the pull is zero, but the mean is off by
+    a third of the step; the mean-median gap reports the part of it the median does not
+    follow (about a quarter here: the median moves by half a sigma). Symmetric noise: a
+    gap of the order of the mean's own sigma only."""
+    from bench.backend import median_gap_px
+    from bench.fusion.noise import mean_flow_pull_px
+
+    rng = np.random.default_rng(7)
+    n, sigma, step = 300, 0.1, 0.2
+    pts = rng.uniform([0, 0], [640, 400], (n, 2))
+    field = np.array([3.0, -1.0]) + (pts - [320, 200]) @ np.array([[0.002, 0.01],
+                                                                   [-0.01, 0.002]])
+    noise = rng.normal(0, sigma, (n, 2))
+    group = np.arange(n) < n // 3
+    flow = field + noise + np.where(group[:, None], [step, 0.0], 0.0)
+    np.testing.assert_allclose(mean_flow_pull_px(pts, flow), 0.0, atol=0.01)
+    gap = median_gap_px(pts, flow)
+    assert 0.15 * step / 3 < gap[0] < step / 3 and abs(gap[1]) < 3 * sigma / np.sqrt(n)
+    bigger = median_gap_px(pts, field + noise + np.where(group[:, None], [2 * step, 0.0], 0.0))
+    assert bigger[0] > 2 * gap[0]  # a larger step: the median stays behind, the gap grows
+    clean = median_gap_px(pts, field + noise)
+    assert np.all(np.abs(clean) < 3 * sigma / np.sqrt(n))
+    assert np.all(median_gap_px(pts[:6], flow[:6]) == 0.0)  # too few for the field
