@@ -162,6 +162,12 @@ def test_block_header_names_the_fusing_commit(tmp_path: Path) -> None:
     p.write_text(json.dumps(r))
     head = summary_markdown(load_run(run), "RUN").splitlines()[0]
     assert "commit aaaa; fused at commit bbbb;" in head
+    # a method measured and fused at the fusing commit joins the run: the header still
+    # says that the others were fused there
+    run_suite([log], resolve(["fpc"]), {}, RunOptions(
+        out_dir=run, warmup_frames=0, progress=False, machine={"git_commit": "bbbb"}))
+    head = summary_markdown(load_run(run), "RUN").splitlines()[0]
+    assert "commit aaaa, bbbb; fused at commit bbbb;" in head
 
 
 def test_height_from_groundtruth_is_flagged_in_the_result(tmp_path: Path) -> None:
