@@ -61,8 +61,8 @@ def summary_markdown(run: RunData, run_arg: str, methods: list[str] | None = Non
     cpu = str(d["cpu"].dropna().iloc[0]) if "cpu" in d and d["cpu"].notna().any() else "?"
     thr = d["threads"].dropna().iloc[0] if "threads" in d and d["threads"].notna().any() else "?"
     dates = sorted(str(x)[:10] for x in d["date"].dropna()) if "date" in d else []
-    # every commit the fusion ran at, once any result was fused at another commit than its
-    # front-end pass's (re-fused runs): then none of them is the front-end's commit alone
+    # the commits the fusion ran at, named once any result was fused at another commit
+    # than its front-end pass's (a re-fused run), even where some were fused at their own
     fused: list[str] = []
     if "fused_commit" in d and "git_commit" in d:
         f = d[d["fused_commit"].notna()]
