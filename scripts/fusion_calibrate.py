@@ -267,11 +267,10 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     # fpc: its covariance's pieces at unit weight (peak term, yaw smear), for step 2
     pk, yaw = np.zeros((len(ms), 2, 2)), np.zeros((len(ms), 2, 2))
     for i, m in enumerate(ms):
-        g = m.diagnostics
-        if rec["method"] == "fpc" and m.valid and "cov_yaw_u_px2" in g:
-            pk[i] = np.diag([g["peak_sd_u_px"] ** 2, g["peak_sd_v_px"] ** 2])
-            yaw[i] = [[g["cov_yaw_u_px2"], g["cov_yaw_uv_px2"]],
-                      [g["cov_yaw_uv_px2"], g["cov_yaw_v_px2"]]]
+        if rec["method"] == "fpc" and m.valid and "cov_yaw_u_px2" in m.diagnostics:
+            from methods.fpc.estimator import covariance_pieces
+
+            pk[i], yaw[i] = covariance_pieces(m.diagnostics)
     A_pk = jd[:, :, None] * pk * jd[:, None, :]
     Y = jd[:, :, None] * yaw * jd[:, None, :]
     n = np.array([m.n_tracked for m in ms], dtype=float)

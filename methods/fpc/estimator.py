@@ -23,6 +23,7 @@ import numpy as np
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
+from bench.geometry import body_to_camera_rate
 from methods.fpc import phasecorr
 
 WINDOWS = ("hann", "none")
@@ -205,8 +206,7 @@ class PhaseCorrelationEstimator(VelocityEstimator):
         if len(imu) == 0 or not frame.dt_s:
             return float("nan")
         w_b = np.asarray(imu.gyro_body_radps, dtype=np.float64).reshape(-1, 3).mean(axis=0)
-        R_bc = np.asarray(self.calib.R_body_camera, dtype=np.float64)
-        return float((R_bc.T @ w_b)[2] * frame.dt_s)
+        return float(body_to_camera_rate(w_b, self.calib.R_body_camera)[2] * frame.dt_s)
 
     def _crop_moments(self, shape: tuple[int, int], small: tuple[int, int]) -> np.ndarray:
         """``(2, 2)`` ``[[M_yy, -M_xy], [-M_xy, M_xx]]``, full-resolution px^2: the
@@ -235,10 +235,16 @@ def disp_covariance(diagnostics: Mapping[str, float], *, k: float, floor_px: flo
     three are 0 (class docstring)."""
     if k <= 0 and floor_px <= 0 and yaw_k <= 0:
         return None
+    peak, yaw = covariance_pieces(diagnostics)
+    cov = k ** 2 * peak + floor_px ** 2 * np.eye(2)
+    return cov + yaw_k ** 2 * yaw if yaw_k > 0 else cov
+
+
+def covariance_pieces(diagnostics: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The unit-weight pieces of :func:`disp_covariance` from a frame's ``diagnostics``:
+    the peak term at ``k = 1`` and the yaw smear at ``yaw_k = 1``, each ``(2, 2)`` px^2."""
     d = diagnostics
-    sd = np.array([d["peak_sd_u_px"], d["peak_sd_v_px"]], dtype=np.float64)
-    cov = np.diag((k * sd) ** 2 + floor_px ** 2)
-    if yaw_k > 0:
-        cov = cov + yaw_k ** 2 * np.array([[d["cov_yaw_u_px2"], d["cov_yaw_uv_px2"]],
-                              [d["cov_yaw_uv_px2"], d["cov_yaw_v_px2"]]])
-    return cov
+    peak = np.diag(np.square([d["peak_sd_u_px"], d["peak_sd_v_px"]], dtype=np.float64))
+    yaw = np.array([[d["cov_yaw_u_px2"], d["cov_yaw_uv_px2"]],
+                    [d["cov_yaw_uv_px2"], d["cov_yaw_v_px2"]]], dtype=np.float64)
+    return peak, yaw
