@@ -80,6 +80,15 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # the camera update's Jacobian includes the derotation's dependence on the gyro
     # bias (the measurement is derotated with the filter's own b_g estimate)
     "cam_derotation_bias": True,
+    # the slowly varying part of the camera velocity's error (features on one
+    # structure, an LK bias on one texture: correlated over many frames, which the
+    # lag-1 factor above does not describe) as two more filter states: the fraction
+    # cam_bias_frac of each frame's covariance R is b = sqrt(f) L beta (L L^T = R),
+    # beta first-order Gauss-Markov of unit variance and correlation time
+    # cam_bias_tau_s; the rest, (1 - f) R, white (0: off, the thesis's 16 states;
+    # docs/backend.md, "Slow camera error")
+    "cam_bias_frac": 0.3,
+    "cam_bias_tau_s": 0.3,
     "sigma_cam_mps": 0.05,  # camera velocity 1-sigma: v_camera_mps methods, cam_noise=fixed
     "sigma_range_m": None,  # None: the log's RangeSpec.sigma_m
     "gyro_noise_density": None,  # None: the log's ImuSpec values (rad/s/sqrt(Hz), ...)
@@ -169,6 +178,10 @@ def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
         raise ParameterError("fusion.gating_prob must lie in (0, 1)")
     if c["gating_recover_n"] < 1:
         raise ParameterError("fusion.gating_recover_n must be >= 1")
+    if c["cam_bias_tau_s"] <= 0:
+        raise ParameterError(f"fusion.cam_bias_tau_s must be > 0, got {c['cam_bias_tau_s']}")
+    if not 0.0 <= c["cam_bias_frac"] < 1.0:
+        raise ParameterError(f"fusion.cam_bias_frac must lie in [0, 1), got {c['cam_bias_frac']}")
     for key in ("cam_floor_px", "cam_default_px"):
         if c[key] < 0:
             raise ParameterError(f"fusion.{key} must be >= 0, got {c[key]}")
@@ -188,9 +201,12 @@ def _initial_filter(log: FlightLog, c: Mapping[str, Any]) -> ErrorStateEKF:
                      c["init_sigma_bg_radps"], c["init_sigma_ba_mps2"]], 3)
     noise = ImuNoise(c["gyro_noise_density"], c["accel_noise_density"],
                      c["gyro_random_walk"], c["accel_random_walk"])
+    bias = c["cam_bias_frac"] > 0
     return ErrorStateEKF(p=gt0.p_world_m[0], v=gt0.v_world_mps[0], q=gt0.q_world_body[0],
                          P0=np.diag(sig ** 2), noise=noise,
-                         gate_prob=c["gating_prob"] if c["gating"] else None)
+                         gate_prob=c["gating_prob"] if c["gating"] else None,
+                         gm_tau_s=np.full(2, c["cam_bias_tau_s"]) if bias else None,
+                         gm_sigma=np.ones(2) if bias else None)
 
 
 def _check_measurements(log: FlightLog, measurements: Sequence[Measurement]) -> None:
@@ -255,7 +271,7 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
     v_world_out = np.full((F, 3), np.nan)
     p_out, v_out, q_out = np.zeros((F, 3)), np.zeros((F, 3)), np.zeros((F, 4))
     P_out = np.zeros((F, 15, 15))
-    p_out[0], v_out[0], q_out[0], P_out[0] = ekf.p, ekf.v, ekf.q, ekf.P
+    p_out[0], v_out[0], q_out[0], P_out[0] = ekf.p, ekf.v, ekf.q, ekf.P[:15, :15]
     st = {"n_cam_updates": 0, "n_cam_rejected": 0, "n_cam_forced": 0, "n_cam_invalid": 0,
           "n_no_range": 0, "n_range_updates": 0, "n_range_rejected": 0, "n_range_forced": 0,
           "n_exact": 0, "n_thesis": 0, "n_direct": 0, "n_cam_cov": 0, "n_cam_default": 0,
@@ -321,14 +337,21 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
                 # in the noise), so the gyro-bias error is in the innovation too
                 H = H.copy()
                 H[:, 9:12] += h_out[k] * (_E @ R_bc.T)
+            cov_white = cov
+            if ekf.n > 15:  # z = h(x) + sqrt(f) L beta + n, cov(n) = (1 - f) R
+                f = c["cam_bias_frac"]
+                L = np.sqrt(f) * np.linalg.cholesky(cov)
+                hx = hx + L @ ekf.gm
+                H = np.concatenate([H, L], axis=1)
+                cov_white = (1.0 - f) * cov
             v_cam_out[k] = z
             v_world_out[k] = geometry.camera_to_world(
                 np.array([z[0], z[1], v_cam_pred[2]]), R_bc, ekf.R,
                 w_body_radps=w_body, t_body_camera_m=t_bc)
             cov_out[k] = cov
             st["sigma_cam_sum"] += float(np.sqrt(np.diag(cov)).mean())
-            gates.fuse(ekf, "cam", z - hx, H, cov)
-        p_out[k], v_out[k], q_out[k], P_out[k] = ekf.p, ekf.v, ekf.q, ekf.P
+            gates.fuse(ekf, "cam", z - hx, H, cov_white)
+        p_out[k], v_out[k], q_out[k], P_out[k] = ekf.p, ekf.v, ekf.q, ekf.P[:15, :15]
     total = time.perf_counter() - start
     st["loop_cpu_s"] = time.process_time() - cpu_start  # incl. geometry; robust to load
     n_cam = st["n_cam_updates"] + st["n_cam_rejected"]
@@ -393,7 +416,7 @@ class _Gates:
         if force:
             alpha = ekf.nis(y, H, Rm) / ekf.gate_threshold(len(y))
             if alpha > 1.0:
-                d = np.ones(15)
+                d = np.ones(ekf.n)
                 d[_RECOVER_BLOCK[sensor]] = np.sqrt(alpha)
                 ekf.P = d[:, None] * ekf.P * d[None, :]
         out = ekf.update(y, H, Rm, gate=not force)
@@ -469,7 +492,7 @@ class _HeightSource:
         if not models.range_valid_geometry(ekf, self.axis):
             return None
         hx, H = models.range_height(ekf, self.axis, self.c["ground_z_m"])
-        return float(hx[0]), float(np.sqrt(max((H @ ekf.P @ H.T)[0, 0], 0.0)))
+        return float(hx[0]), float(np.sqrt(max((H @ ekf.P[:15, :15] @ H.T)[0, 0], 0.0)))
 
 
 def _camera_measurement(m: Measurement, ekf: ErrorStateEKF, c: Mapping[str, Any], cam,

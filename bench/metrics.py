@@ -9,7 +9,8 @@ Metric keys returned by :func:`evaluate` / :func:`evaluate_trajectories`
 (documented in docs/backend.md): ``pos_rmse_m`` (3-D), ``pos_rmse_xy_m`` (planar),
 ``pos_rmse_{x,y,z}_m``, ``vel_rmse_mps`` (planar), ``vel_rmse_{x,y,z}_mps``,
 ``meas_vel_rmse_mps`` and ``meas_vel_rmse_{x,y}_mps`` (the camera measurement chained to
-the world, before fusion), ``n_meas``, ``drift_pct``, ``path_length_m``, ``nees_mean``
+the world, before fusion; scored against the frame interval's mean velocity when it is a
+flow), ``n_meas``, ``drift_pct``, ``path_length_m``, ``nees_mean``
 (9 dof: p, v, attitude), ``nees_pos_mean`` (3 dof), ``nees_frac_in_95``, ``n_samples``,
 ``duration_s``, ``align`` (method name), ``align_scale``; from the back-end's gate
 (:func:`evaluate` only): ``n_cam_rejected``, ``n_cam_forced``, ``cam_reject_frac``,
@@ -136,7 +137,8 @@ def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 def evaluate_trajectories(est: Trajectory, gt: Trajectory, *, align: str = "none",
                           max_gap_s: float = 0.05, P: np.ndarray | None = None,
-                          v_meas_world_mps: np.ndarray | None = None) -> dict[str, float | str]:
+                          v_meas_world_mps: np.ndarray | None = None,
+                          meas_interval: bool = False) -> dict[str, float | str]:
     """Every metric of an estimated trajectory against ground truth (keys: module doc).
 
     Args:
@@ -147,6 +149,11 @@ def evaluate_trajectories(est: Trajectory, gt: Trajectory, *, align: str = "none
         P: ``(N, 15, 15)`` EKF covariance at ``est.t_ns`` (for NEES, ``align="none"`` only:
             an aligned estimate no longer has that covariance).
         v_meas_world_mps: ``(N, 3)`` raw measurement in W, NaN where invalid.
+        meas_interval: the measurement at sample ``i`` is the mean velocity over
+            ``[t_(i-1), t_i]`` (a flow between two frames), so it is scored against the
+            ground truth's mean there (the trapezoid of its velocity at both ends), not
+            against the instant ``t_i``: on a curve the two differ by half an interval of
+            acceleration, which would otherwise count as the front-end's error.
     """
     gt_s, mask = resample(gt, est.t_ns, max_gap_s=max_gap_s)
     n = int(mask.sum())
@@ -177,8 +184,16 @@ def evaluate_trajectories(est: Trajectory, gt: Trajectory, *, align: str = "none
                n_meas=0.0)
     if v_meas_world_mps is not None and gt_s.v_world_mps is not None:
         vm = al.apply_vectors(np.asarray(v_meas_world_mps)[mask])
-        ok = np.all(np.isfinite(vm), axis=1)
-        dm = vm[ok] - gt_s.v_world_mps[ok]
+        ref = gt_s.v_world_mps
+        if meas_interval:
+            t_prev = np.concatenate([est.t_ns[:1], est.t_ns[:-1]])[mask]
+            g_prev, ok_prev = resample(gt, t_prev, max_gap_s=max_gap_s)
+            v_prev = np.full_like(ref, np.nan)
+            if g_prev.v_world_mps is not None:
+                v_prev[ok_prev] = g_prev.v_world_mps
+            ref = 0.5 * (ref + v_prev)
+        ok = np.all(np.isfinite(vm), axis=1) & np.all(np.isfinite(ref), axis=1)
+        dm = vm[ok] - ref[ok]
         out.update(meas_vel_rmse_mps=rmse(dm[:, :2]), meas_vel_rmse_x_mps=rmse(dm[:, 0]),
                    meas_vel_rmse_y_mps=rmse(dm[:, 1]), n_meas=float(ok.sum()))
     drift, path = relative_drift(e.p_world_m, gt_s.p_world_m)
@@ -236,7 +251,12 @@ def gate_metrics(stats: dict) -> dict[str, float]:
 def evaluate(result: BackendResult, gt: Trajectory, *, align: str = "none",
              max_gap_s: float = 0.05) -> dict[str, float | str]:
     """Metrics of one back-end result against ground truth (keys: module doc)."""
+    # a flow measures the frame interval's mean velocity (fusion.cam_time = interval); a
+    # method that gives v_camera_mps itself is taken at the frame time, as by the filter
+    interval = (result.conf.get("cam_time") == "interval"
+                and not result.stats.get("n_direct", 0))
     out = evaluate_trajectories(result.estimate, gt, align=align, max_gap_s=max_gap_s,
-                                P=result.P, v_meas_world_mps=result.v_world_meas_mps)
+                                P=result.P, v_meas_world_mps=result.v_world_meas_mps,
+                                meas_interval=interval)
     out.update(gate_metrics(result.stats))
     return out

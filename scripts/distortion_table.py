@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -153,22 +152,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--from-json", type=Path, help="render a stored --json; measure nothing")
     p.add_argument("--doc", type=Path, help="write the 'distortion' block of this doc")
     a = p.parse_args(argv)
-    if a.from_json:
-        data = json.loads(a.from_json.read_text())
-    else:
-        data = measure(a.work)
-        if a.json:
-            a.json.parent.mkdir(parents=True, exist_ok=True)
-            a.json.write_text(json.dumps(data, indent=1) + "\n")
-            print(f"wrote {a.json}")
-    text = render(data)
-    if a.doc:
-        from bench.report.snippet import replace_block
+    from bench.report.snippet import stored_block
 
-        replace_block(a.doc, "distortion", text)
-        print(f"wrote block 'distortion' of {a.doc}")
-    else:
-        print(text)
+    stored_block("distortion", render, from_json=a.from_json, measure=lambda: measure(a.work),
+                 json_out=a.json, doc=a.doc)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,11 @@ garbage frames the gate rejects do not set the noise of the good ones.
    reports nothing gets) the same on ``fpc`` without its covariance;
 3. ``cam_time_corr``: the median over all (log, method) of the lag-1 autocorrelation of
    ``e / sigma`` under those values (what the time factor stands for; not fitted to the
-   NEES). The NEES that results is then reported (``fuse``), not tuned.
+   NEES);
+4. ``cam_bias_frac``, ``cam_bias_tau_s`` (the slow error's bias states): the grid point
+   whose autocorrelation ``(1 - f) rho^L + f exp(-L dt / tau)`` is nearest the measured
+   autocorrelation of ``e / sigma`` at lags up to 1 s over every (log, method) (least
+   absolute deviation). The NEES that results is then reported (``fuse``), not tuned.
 
 ``fpc``'s measurements are stored with the pieces of its covariance in ``diagnostics``
 (peak term at ``cov_k = 1``, the yaw smear at ``cov_yaw_k = 1``); ``fuse`` rebuilds it
@@ -289,7 +293,8 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     return {"log": log.name, "method": rec["method"], "e": (res.v_camera_mps - z_true)[good],
             "base": (res.cov_camera_mps2 - floor ** 2 * B)[good], "A": A[good], "B": B[good],
             "n": n[good], "z": res.v_camera_mps[good], "pull": pull[good], "gap": gap[good],
-            "A_pk": A_pk[good], "Y": Y[good]}
+            "A_pk": A_pk[good], "Y": Y[good], "frame": np.nonzero(good)[0],
+            "dt_s": float(np.nanmedian(dt))}
 
 
 def fuse_many(files: Sequence[Path], fusion: Mapping[str, Any], *,
@@ -360,6 +365,48 @@ def _lag1(d: Mapping[str, Any], R: np.ndarray) -> float:
     return float(np.mean([np.corrcoef(w[1:, a], w[:-1, a])[0, 1] for a in range(2)]))
 
 
+#: Lags (s) over which step 4 fits the slow error's autocorrelation, and its grids.
+ACF_MAX_LAG_S = 1.0
+GRID_BIAS_FRAC = tuple(round(0.05 * i, 2) for i in range(19))
+GRID_BIAS_TAU_S = (0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0)
+
+
+def _acf(d: Mapping[str, Any], R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(lags in frames, autocorrelation)`` of ``e / sigma`` (mean of the two axes), at
+    lags 1 .. ``ACF_MAX_LAG_S``; pairs of frames both fused (a gap is not bridged)."""
+    w = d["e"] / np.sqrt(np.diagonal(R, axis1=1, axis2=2))
+    w = np.clip(w, -5.0, 5.0)  # one gross error does not set the correlation
+    pos = {int(f): i for i, f in enumerate(d["frame"])}
+    n_lag = max(1, int(round(ACF_MAX_LAG_S / d["dt_s"])))
+    lags, acf = [], []
+    for lag in range(1, n_lag + 1):
+        pairs = [(i, pos[f + lag]) for f, i in pos.items() if f + lag in pos]
+        if len(pairs) < 20:
+            break
+        a, b = np.array(pairs).T
+        acf.append(np.mean([np.corrcoef(w[a, k], w[b, k])[0, 1] for k in range(2)]))
+        lags.append(lag)
+    return np.array(lags), np.array(acf)
+
+
+def _bias_grid(acfs: Sequence[tuple[np.ndarray, np.ndarray, float]], rho: float
+               ) -> tuple[tuple[float, float], list[dict[str, Any]]]:
+    """``(cam_bias_frac f, cam_bias_tau_s tau)`` whose autocorrelation
+    ``(1 - f) rho^L + f exp(-L dt / tau)`` (lag ``L`` frames; ``rho`` the lag-1 factor's
+    value) is nearest the measured ones: least absolute deviation over every (log,
+    method, lag), robust to a log whose error is one long bias."""
+    trace = []
+    for f in GRID_BIAS_FRAC:
+        for tau in GRID_BIAS_TAU_S:
+            if f == 0 and tau != GRID_BIAS_TAU_S[0]:
+                continue
+            dev = [np.abs((1 - f) * rho ** lags + f * np.exp(-lags * dt / tau) - acf)
+                   for lags, acf, dt in acfs]
+            trace.append({"x": [f, tau], "objective": float(np.mean(np.concatenate(dev)))})
+    best = min(trace, key=lambda t: t["objective"])
+    return (best["x"][0], best["x"][1]), trace
+
+
 def _grid(frames: Sequence[Mapping[str, Any]], points: Sequence[tuple[float, float]],
           *, pull: bool = True) -> tuple[tuple[float, float], list[dict[str, float]]]:
     """The grid point minimising the mean of ``log(median NIS / 1.386)^2``, and the trace."""
@@ -395,22 +442,32 @@ def calibrate(args: argparse.Namespace) -> int:
     print(f"2. cam_default_px {dflt:g} on fpc without its covariance; fpc's own: cov_k "
           f"{fk:g}, cov_floor_px {ff:g}, cov_yaw_k {fy:g} "
           f"(objective {min(t['objective'] for t in t3):.3f})", flush=True)
-    per_log, lags = [], []
+    per_log, lags, acfs = [], [], []
     for d in frames:
         R = (_fpc_R(d, fk, ff, fy) if d["method"] == "fpc" else _frame_R(d, corr, floor))
         nis = _frame_nis(d, R)
         lag = _lag1(d, R)
         lags.append(lag)
+        acfs.append((*_acf(d, R), d["dt_s"]))
         per_log.append({"log": d["log"], "method": d["method"], "n_frames": len(nis),
                         "nis_median_ratio": float(np.median(nis) / MEDIAN_CHI2_2),
-                        "nis_mean_half": float(np.mean(nis) / 2), "lag1": lag})
+                        "nis_mean_half": float(np.mean(nis) / 2), "lag1": lag,
+                        "acf": [round(float(x), 4) for x in acfs[-1][1]],
+                        "dt_s": d["dt_s"]})
     rho = float(np.median(lags))
     print(f"3. cam_time_corr {rho:.3f} (median lag-1 over {len(lags)} logs x methods)")
+    (bf, btau), t4 = _bias_grid(acfs, round(rho, 2))
+    print(f"4. cam_bias_frac {bf:g}, cam_bias_tau_s {btau:g} (autocorrelation up to "
+          f"{ACF_MAX_LAG_S:g} s; mean absolute deviation "
+          f"{min(t['objective'] for t in t4):.3f}, "
+          f"{next(t['objective'] for t in t4 if t['x'][0] == 0):.3f} without)")
     out = {"suite": folder.name, "settings": base,
            "chosen": {"cam_feature_corr": corr, "cam_floor_px": floor,
                       "cam_default_px": dflt, "cam_time_corr": round(rho, 2),
+                      "cam_bias_frac": bf, "cam_bias_tau_s": btau,
                       "fpc.cov_k": fk, "fpc.cov_floor_px": ff, "fpc.cov_yaw_k": fy},
-           "grid_tracked": t1, "grid_fpc": t2, "grid_fpc_cov": t3, "per_log": per_log}
+           "grid_tracked": t1, "grid_fpc": t2, "grid_fpc_cov": t3, "grid_bias": t4,
+           "per_log": per_log}
     print(json.dumps(out["chosen"]))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")

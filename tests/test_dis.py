@@ -42,6 +42,39 @@ def test_per_pixel_output_covers_the_central_region_and_goes_to_exact_derotation
     assert how == "exact"
 
 
+def test_a_subsampled_spread_scales_to_the_mean_of_all_samples() -> None:
+    """Over COV_SAMPLES kept samples the spread comes from an even subset, scaled to N:
+    within a few per cent of the spread over all of them."""
+    from bench.fusion.noise import mean_flow_cov_px2
+    from methods.dis.estimator import COV_SAMPLES
+
+    img = data.gravel()
+    a = crop(img, 32)
+    rng = np.random.default_rng(4)
+    b = np.clip(shifted(img, 0.8, 0.3, 32) + rng.normal(0, 20, a.shape), 0, 255)
+    m = run_pair(DisEstimator({"stride": 1}), a, b.astype(np.uint8))
+    assert m.n_tracked > 4 * COV_SAMPLES
+    full = mean_flow_cov_px2(m.points_px, m.flow_px)
+    np.testing.assert_allclose(np.diag(m.cov_disp_px2), np.diag(full), rtol=0.1)
+
+
+def test_the_covariance_is_the_kept_samples_spread() -> None:
+    """``cov_disp_px2`` is the shared spread-of-the-mean of the kept samples (as the
+    trackers'), positive definite; a noisier image pair reports a larger one."""
+    from bench.fusion.noise import mean_flow_cov_px2
+
+    img = data.gravel()
+    a = crop(img)
+    m = run_pair(DisEstimator({"crop": 0.5, "stride": 8}), a, shifted(img, 1.25, -0.5))
+    # (576 samples: all of them; more are subsampled to COV_SAMPLES and scaled to N)
+    np.testing.assert_allclose(m.cov_disp_px2, mean_flow_cov_px2(m.points_px, m.flow_px))
+    assert np.all(np.linalg.eigvalsh(m.cov_disp_px2) > 0)
+    rng = np.random.default_rng(3)
+    noisy = np.clip(shifted(img, 1.25, -0.5) + rng.normal(0, 40, a.shape), 0, 255)
+    m2 = run_pair(DisEstimator({"crop": 0.5, "stride": 8}), a, noisy.astype(np.uint8))
+    assert np.trace(m2.cov_disp_px2) > 2 * np.trace(m.cov_disp_px2)
+
+
 @pytest.mark.parametrize("preset", ["ultrafast", "fast", "medium"])
 def test_presets_measure_a_shift(preset: str) -> None:
     img = data.gravel()

@@ -95,6 +95,45 @@ def test_batch_propagation_equals_single_steps():
                                    atol=1e-13, err_msg=name)
 
 
+def test_gauss_markov_states_propagate_exactly_and_are_updated():
+    """The optional states: stationary variance kept, mean decaying as exp(-T / tau),
+    batch = single steps, not coupled to the IMU states, and an update with ``H`` on
+    them moves them."""
+    rng = np.random.default_rng(5)
+    gyro, acc = rng.normal(0, 0.5, (50, 3)), rng.normal(0, 1, (50, 3)) + [0, 0, 9.81]
+    dt = rng.uniform(5e-4, 2e-3, 50)
+    tau, sig = np.array([0.3, 2.0]), np.array([1.0, 0.5])
+
+    def gm():
+        e = _ekf(4)
+        return ErrorStateEKF(p=e.p, v=e.v, q=e.q, P0=e.P, noise=NOISE, b_g=e.b_g, b_a=e.b_a,
+                             gm_tau_s=tau, gm_sigma=sig)
+
+    a, b, plain = gm(), gm(), _ekf(4)
+    assert a.P.shape == (17, 17) and np.allclose(np.diag(a.P)[15:], sig ** 2)
+    a.gm = b.gm = np.array([0.7, -0.2])
+    a.propagate_batch(gyro, acc, dt)
+    plain.propagate_batch(gyro, acc, dt)
+    for i in range(50):
+        b.propagate(gyro[i], acc[i], dt[i])
+    for name in ("p", "v", "q", "P", "gm"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-10,
+                                   atol=1e-13, err_msg=name)
+    np.testing.assert_allclose(a.gm, [0.7, -0.2] * np.exp(-dt.sum() / tau), rtol=1e-12)
+    np.testing.assert_allclose(np.diag(a.P)[15:], sig ** 2, rtol=1e-9)
+    np.testing.assert_allclose(a.P[:15, :15], plain.P, rtol=1e-10, atol=1e-15)
+    assert np.all(a.P[:15, 15:] == 0.0)
+    # z = v_x + gm_0: the update splits the innovation between the two by their variances
+    H = np.zeros((1, 17))
+    H[0, 3], H[0, 15] = 1.0, 1.0
+    before = a.gm.copy()
+    out = a.update(np.array([0.5]), H, np.array([[1e-4]]))
+    assert out.accepted and a.gm[0] > before[0] and a.gm[1] == before[1]
+    # a 15-column H does not see them
+    assert ErrorStateEKF.update(b, np.array([0.1]), H[:, :15], np.array([[1e-2]])).accepted
+    np.testing.assert_allclose(b.gm, before)
+
+
 def test_noise_free_imu_reproduces_a_circle():
     # constant yaw rate w, body x along the velocity: specific force from the exact motion
     r, w, h, dt, n = 1.0, 0.8, 1.0, 1e-3, 3000
@@ -348,8 +387,10 @@ def test_default_suite_groundtruth_velocity_plus_noise():
     for path in paths:
         log = open_log(path)
         for seed in range(3):
+            # the oracle's noise is white: the slow-error states are off, as the model
+            # that matches it (tests/test_fusion_model.py has the slow case)
             res = run_backend(log, groundtruth_measurements(log, sigma_mps=0.05, seed=seed),
-                              {"sigma_cam_mps": 0.05})
+                              {"sigma_cam_mps": 0.05, "cam_bias_frac": 0.0})
             m = evaluate(res, log.groundtruth)
             print(f"{log.name} seed {seed}: pos_rmse_m {m['pos_rmse_m']:.4f} "
                   f"(x {m['pos_rmse_x_m']:.4f} y {m['pos_rmse_y_m']:.4f} "

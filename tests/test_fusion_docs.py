@@ -58,3 +58,17 @@ def test_bad_block_options_fail_clearly(tmp_path: Path):
         render({"data": "train", "table": "pie"})
     with pytest.raises(BenchError, match="no stored re-fusion 'nope'"):
         render({"data": "nope"})
+
+
+def test_the_defaults_are_the_calibrations_choice():
+    """The back-end's camera-noise defaults are what the train calibration chose
+    (docs/data/fusion_calibration.json), but ``cam_time_corr``, whose default is kept
+    on the tracked methods' errors (docs/backend.md, "Calibration", step 3)."""
+    from bench.backend import DEFAULT_BACKEND_CONF
+
+    chosen = json.loads((DATA_DIR / "fusion_calibration.json").read_text())["chosen"]
+    fusion = {k: v for k, v in chosen.items() if "." not in k and k != "cam_time_corr"}
+    assert {"cam_feature_corr", "cam_floor_px", "cam_default_px", "cam_bias_frac",
+            "cam_bias_tau_s"} <= set(fusion), fusion
+    assert {k: DEFAULT_BACKEND_CONF[k] for k in fusion} == fusion
+    assert abs(DEFAULT_BACKEND_CONF["cam_time_corr"] - chosen["cam_time_corr"]) <= 0.05

@@ -1,7 +1,7 @@
 """The camera-noise model's terms for what the robust spread cannot see: the pull of
-features that move differently (a moving object), errors shared between features, and
-errors correlated from frame to frame. Each test has a filter that ignores the term fail
-the consistency check that the model passes."""
+features that move differently (a moving object), errors shared between features,
+errors correlated from frame to frame, and slow errors (the bias states). Each test has a
+filter that ignores the term fail the consistency check that the model passes."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from test_fusion_noise import PROP, _disp_log
 
 from bench.backend import feature_corr_factor, run_backend, time_corr_factor
 from bench.fusion.noise import mean_flow_cov_px2, mean_flow_pull_px
-from bench.metrics import nees_per_sample
+from bench.metrics import evaluate, nees_per_sample
 
 #: The tests' filter: thesis derotation of the mean flow, no floor (PROP), none of the
 #: terms unless a test turns it on.
@@ -112,6 +112,43 @@ def test_frame_to_frame_correlated_noise_needs_the_time_factor():
     white, ar1 = np.mean(nees["white"]), np.mean(nees["ar1"])
     assert 0.5 * 9 < ar1 < 2 * 9, nees
     assert white > ar1 and white > 2 * 9, nees
+
+
+def test_a_slow_camera_error_needs_the_bias_states():
+    """Pixel noise whose share ``f = 0.6`` is first-order Gauss-Markov with a 2 s
+    correlation time (the rest white), its total per-frame sigma reported: a filter that
+    averages it as white leaves the band; the lag-1 factor at the noise's own lag-1
+    correlation helps but stays further from 9 dof; with the bias states
+    (``cam_bias_frac = 0.6``, ``cam_bias_tau_s = 2``) it is in band, and its velocity is
+    no worse."""
+    f, tau, sigma = 0.6, 2.0, 0.4
+    nees = {"white": [], "lag1": [], "bias": []}
+    rmse = {"white": [], "bias": []}
+    for seed in range(3):
+        log, ms = _disp_log(seed, lambda k: 0.0, duration_s=6.0)
+        rng = np.random.default_rng(70 + seed)
+        dt = float(np.median(np.diff(log.frame_t_ns))) * 1e-9
+        a = np.exp(-dt / tau)
+        b = rng.normal(0.0, 1.0, 2)
+        noisy = [ms[0]]
+        for m in ms[1:]:
+            b = a * b + np.sqrt(1 - a ** 2) * rng.normal(0.0, 1.0, 2)
+            e = sigma * (np.sqrt(f) * b + np.sqrt(1 - f) * rng.normal(0.0, 1.0, 2))
+            noisy.append(dataclasses.replace(m, disp_px=np.asarray(m.disp_px) + e,
+                                             cov_disp_px2=np.eye(2) * sigma ** 2))
+        lag1 = f * a  # the noise's own lag-1 autocorrelation
+        for name, conf in (("white", {}), ("lag1", {"cam_time_corr": lag1}),
+                           ("bias", {"cam_bias_frac": f, "cam_bias_tau_s": tau})):
+            res = run_backend(log, noisy, {**BASE, **conf})
+            nees[name].append(np.nanmean(nees_per_sample(res.estimate, log.groundtruth,
+                                                         res.P)[10:]))
+            if name in rmse:
+                rmse[name].append(evaluate(res, log.groundtruth)["vel_rmse_mps"])
+    white, lag1, bias = (np.mean(nees[k]) for k in ("white", "lag1", "bias"))
+    assert 0.5 * 9 < bias < 2 * 9, nees
+    assert white > 2 * 9, nees
+    assert abs(np.log(bias / 9)) < abs(np.log(lag1 / 9)), nees
+    assert np.mean(rmse["bias"]) <= 1.05 * np.mean(rmse["white"]), rmse
 
 
 def test_clutter_under_the_range_is_not_forced_in():

@@ -177,10 +177,10 @@ def _disp_log(seed: int, sigma_px_of_k, *, reported_px_of_k=None, duration_s: fl
 
 
 #: The simulated pixel noise is white and per frame: the model's terms for shared,
-#: frame-to-frame correlated and outlier errors are off (tests/test_fusion_model.py).
+#: frame-to-frame correlated, slow and outlier errors are off (tests/test_fusion_model.py).
 PROP = {**CONSISTENT, "altitude": "range_cos_tilt", "derotation": "thesis",
         "cam_floor_px": 0.0, "gating": False, "cam_feature_corr": 0.0, "cam_time_corr": 0.0,
-        "cam_outlier_pull": False}
+        "cam_outlier_pull": False, "cam_bias_frac": 0.0}
 
 
 def test_nees_stays_in_band_when_the_noise_changes_mid_log():

@@ -1,7 +1,8 @@
-"""docs/baselines.md's ``rlof-sweep`` block, docs/importers.md's ``distortion`` block and
-docs/superpoint.md's ``superpoint-scale`` block are what their scripts render from the
-stored JSON, to the byte; and the JSON says what the code ships (rlof's defaults are the
-sweep's choice; superpoint's in tests/test_superpoint.py)."""
+"""docs/baselines.md's ``rlof-sweep`` block, docs/importers.md's ``distortion`` block,
+docs/superpoint.md's ``superpoint-scale`` and docs/backend.md's ``lk-shrink`` blocks are
+what their scripts render from the stored JSON, to the byte; and the JSON says what the
+code ships (rlof's defaults are the sweep's choice; superpoint's in
+tests/test_superpoint.py)."""
 
 from __future__ import annotations
 
@@ -11,14 +12,15 @@ from pathlib import Path
 import pytest
 
 from bench.report.snippet import blocks
-from scripts import distortion_table, rlof_sweep, superpoint_scale
+from scripts import distortion_table, lk_shrink, rlof_sweep, superpoint_scale
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = [("docs/baselines.md", "rlof-sweep", "docs/data/rlof_sweep.json", rlof_sweep.render),
          ("docs/importers.md", "distortion", "docs/data/distortion.json",
           distortion_table.render),
          ("docs/superpoint.md", "superpoint-scale", "docs/data/superpoint_scale.json",
-          superpoint_scale.render)]
+          superpoint_scale.render),
+         ("docs/backend.md", "lk-shrink", "docs/data/lk_shrink.json", lk_shrink.render)]
 
 
 @pytest.mark.parametrize("doc, name, data, render", CASES, ids=[c[1] for c in CASES])

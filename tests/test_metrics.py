@@ -116,3 +116,24 @@ def test_evaluate_refuses_disjoint_clocks():
     est = Trajectory(gt.t_ns + 10**12, gt.p_world_m, gt.q_world_body)
     with pytest.raises(BenchError, match="clocks"):
         evaluate_trajectories(est, gt)
+
+
+def test_a_flow_measurement_is_scored_against_the_intervals_mean():
+    """On a circle at 1 m/s, 1 m radius, 30 Hz: a measurement equal to the frame
+    interval's mean velocity scores zero against the interval mean (``meas_interval``),
+    and half an interval of centripetal acceleration, 1/60 m/s, against the instant."""
+    t = np.arange(0, 3.0, 1e-3)
+    ang = t  # 1 rad/s on a 1 m circle: 1 m/s, centripetal 1 m/s^2
+    p = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(t)], axis=1)
+    v = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(t)], axis=1)
+    q = np.tile(matrix_to_quat_wxyz(np.eye(3)), (len(t), 1))
+    gt = Trajectory((t * 1e9).astype(np.int64), p, q, v)
+    tf = np.arange(0.1, 2.9, 1 / 30)
+    i = np.searchsorted(t, tf - 1e-9)
+    est = Trajectory(gt.t_ns[i], p[i], q[i], v[i])
+    meas = np.full((len(i), 3), np.nan)
+    meas[1:] = 0.5 * (v[i[1:]] + v[i[:-1]])
+    inst = evaluate_trajectories(est, gt, v_meas_world_mps=meas)
+    mean = evaluate_trajectories(est, gt, v_meas_world_mps=meas, meas_interval=True)
+    assert mean["meas_vel_rmse_mps"] < 1e-6
+    assert inst["meas_vel_rmse_mps"] == pytest.approx(1 / 60, rel=0.01)

@@ -113,9 +113,12 @@ def test_throttle_limits_explicit_refreshes(monkeypatch) -> None:
 
 
 def test_plug_in_markers_tell_methods_apart_once_colours_repeat() -> None:
-    """More plug-ins than colours: every (colour, marker) pair is distinct."""
-    from bench.report.figures import color, marker
+    """More plug-ins than colours: every (colour, marker) and (colour, line style) pair
+    is distinct (points and lines alike)."""
+    from bench.report.figures import color, linestyle, marker
 
     methods = ["orb_lk", "fpc", "ours", *[f"m{i}" for i in range(11)]]
     pairs = [(color(m, methods), marker(m, methods)) for m in methods]
     assert len(set(pairs)) == len(methods)
+    lines = [(color(m, methods), linestyle(m, methods)) for m in methods]
+    assert len(set(lines)) == len(methods)

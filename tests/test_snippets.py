@@ -31,13 +31,16 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "rlof-sweep": "python scripts/rlof_sweep.py --doc",
                     "superpoint-scale": "python scripts/superpoint_scale.py --doc",
                     "distortion": "python scripts/distortion_table.py --doc",
+                    "lk-shrink": "python scripts/lk_shrink.py --doc",
                     **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "
                        "docs/backend.md" for n in ("calibration", "train", "train-v03",
                                                    "train-logs", "default-v02",
                                                    "default-v03", "train-fpc",
                                                    "train-fpc-nocov-summary",
                                                    "train-fpc-yaw", "train-norecover",
-                                                   "train-norecover-summary")}}
+                                                   "train-norecover-summary",
+                                                   "train-nobias-summary", "train-bias",
+                                                   "default-bias")}}
 
 
 def _run_blocks() -> list[tuple[str, str, dict[str, str], str, str]]:

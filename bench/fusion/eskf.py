@@ -6,6 +6,10 @@ Follows Sola, "Quaternion kinematics for the error-state Kalman filter" (2017), 
 * Nominal state ``x`` (16): ``p_world_m (3)``, ``v_world_mps (3)``, ``q_world_body (4,
   wxyz)``, ``b_g (3) rad/s``, ``b_a (3) m/s^2`` (thesis eq. 19).
 * Error state ``dx`` (15): ``dp, dv, dtheta, db_g, db_a``; covariance ``P (15, 15)``.
+  Optionally ``k`` more states appended (``P (15 + k, 15 + k)``): first-order
+  Gauss-Markov processes ``b' = -b / tau + w`` of stationary 1-sigma ``sigma`` (a
+  sensor's slowly varying error, e.g. the camera velocity's, :mod:`bench.backend`),
+  propagated exactly: ``F = exp(-dt / tau)``, ``Q = sigma^2 (1 - exp(-2 dt / tau))``.
 * Propagation per IMU sample, zero-order hold (eq. 20-21):
   ``p += v dt + 1/2 a dt^2``, ``v += a dt`` with ``a = R (a_m - b_a) + g``,
   ``q = q (x) Exp((w_m - b_g) dt)``; ``P = F P F^T + Q`` with Sola's eq. 270 transition.
@@ -135,20 +139,34 @@ class ErrorStateEKF:
         p, v: ``(3,)`` world position (m) and velocity (m/s).
         q: ``(4,)`` ``q_world_body`` wxyz.
         b_g, b_a: ``(3,)`` gyro (rad/s) and accel (m/s^2) biases.
-        P: ``(15, 15)`` error-state covariance.
+        P: ``(n, n)`` error-state covariance, ``n = 15 + k``.
+        gm: ``(k,)`` the Gauss-Markov states (``gm_tau_s``, ``gm_sigma``; none by default).
         gate_prob: chi-square gate probability, or None (no gating).
     """
 
     def __init__(self, *, p: np.ndarray, v: np.ndarray, q: np.ndarray, P0: np.ndarray,
                  noise: ImuNoise, b_g: np.ndarray | None = None, b_a: np.ndarray | None = None,
                  gate_prob: float | None = None,
-                 gravity: np.ndarray = GRAVITY_WORLD_MPS2) -> None:
+                 gravity: np.ndarray = GRAVITY_WORLD_MPS2,
+                 gm_tau_s: np.ndarray | None = None,
+                 gm_sigma: np.ndarray | None = None) -> None:
         self.p = np.array(p, dtype=float)
         self.v = np.array(v, dtype=float)
         self.q = np.array(q, dtype=float) / np.linalg.norm(q)
         self.b_g = np.zeros(3) if b_g is None else np.array(b_g, dtype=float)
         self.b_a = np.zeros(3) if b_a is None else np.array(b_a, dtype=float)
+        self.gm_tau = np.zeros(0) if gm_tau_s is None else np.asarray(gm_tau_s, float)
+        self.gm_sigma = np.zeros(0) if gm_sigma is None else np.asarray(gm_sigma, float)
+        if self.gm_tau.shape != self.gm_sigma.shape or np.any(self.gm_tau <= 0):
+            raise ValueError("gm_tau_s and gm_sigma: same length, tau > 0")
+        self.gm = np.zeros(len(self.gm_tau))
+        self.n = 15 + len(self.gm)
         self.P = np.array(P0, dtype=float)
+        if self.P.shape == (15, 15) and self.n > 15:  # the Gauss-Markov states start stationary
+            self.P = np.pad(self.P, (0, self.n - 15))
+            self.P[15:, 15:] = np.diag(self.gm_sigma ** 2)
+        if self.P.shape != (self.n, self.n):
+            raise ValueError(f"P0 must be ({self.n}, {self.n}), not {self.P.shape}")
         self.noise = noise
         self.gate_prob = gate_prob
         self.g = np.asarray(gravity, dtype=float)
@@ -158,7 +176,7 @@ class ErrorStateEKF:
                                        np.full(3, n.gyro_noise_density ** 2),
                                        np.full(3, n.gyro_random_walk ** 2),
                                        np.full(3, n.accel_random_walk ** 2)])
-        self._diag = np.diag_indices(15)
+        self._diag = np.diag_indices(self.n)
         self._gates: dict[int, float] = {}
         self.reset_interval()
 
@@ -228,13 +246,20 @@ class ErrorStateEKF:
         self.v = v_seq[-1]
         self.q = q_seq[-1]
         # error-state transitions (Sola eq. 270), one per step
-        F = np.broadcast_to(np.eye(15), (m, 15, 15)).copy()
+        n = self.n
+        F = np.broadcast_to(np.eye(n), (m, n, n)).copy()
         F[:, 0, 3] = F[:, 1, 4] = F[:, 2, 5] = dt_s
         F[:, V_, TH_] = -(R_seq @ skew_batch(a_b)) * dt[:, :, None]
         F[:, V_, BA_] = -R_seq * dt[:, :, None]
         F[:, TH_, TH_] = np.swapaxes(quat_to_R_batch(dq), 1, 2)
         F[:, 6, 9] = F[:, 7, 10] = F[:, 8, 11] = -dt_s
         Qd = self._q_rate[None] * dt  # (m, 15) diagonal of Q per step (Sola eq. 271)
+        if n > 15:
+            decay = np.exp(-dt / self.gm_tau[None])  # (m, k)
+            g = np.arange(15, n)
+            F[:, g, g] = decay
+            Qd = np.concatenate([Qd, self.gm_sigma[None] ** 2 * (1.0 - decay ** 2)], axis=1)
+            self.gm = self.gm * decay.prod(axis=0)
         # P_m = Phi P Phi^T + sum_k S_k Q_k S_k^T with S_k = F[m-1] ... F[k+1], Phi = S_{-1}:
         # suffix products by a prefix scan over the reversed stack (log2(m) batched matmuls)
         C = F[::-1].copy()  # C[j] = F[m-1] @ ... @ F[m-1-j] after the scan
@@ -243,8 +268,8 @@ class ErrorStateEKF:
             C[shift:] = C[:-shift] @ C[shift:]
             shift *= 2
         Phi = C[-1]
-        S = np.concatenate([C[m - 2::-1], np.eye(15)[None]]) if m > 1 else np.eye(15)[None]
-        A = (S * np.sqrt(Qd)[:, None, :]).transpose(1, 0, 2).reshape(15, 15 * m)
+        S = np.concatenate([C[m - 2::-1], np.eye(n)[None]]) if m > 1 else np.eye(n)[None]
+        A = (S * np.sqrt(Qd)[:, None, :]).transpose(1, 0, 2).reshape(n, n * m)
         P = Phi @ self.P @ Phi.T + A @ A.T  # sum_k (S_k Q_k^1/2)(S_k Q_k^1/2)^T
         self.P = 0.5 * (P + P.T)
         acc = quat_mul(self.acc_q, cum[-1])
@@ -267,18 +292,22 @@ class ErrorStateEKF:
 
     def nis(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray) -> float:
         """``y^T S^-1 y`` with ``S = H P H^T + Rm``, the update not applied."""
-        S = H @ self.P @ H.T + Rm
+        P = self.P[:H.shape[1], :H.shape[1]]
+        S = H @ P @ H.T + Rm
         return float(y @ np.linalg.solve(0.5 * (S + S.T), y))
 
     def update(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray, *,
                gate: bool = True) -> UpdateOutcome:
-        """Kalman update with innovation ``y = z - h(x) (m,)``, ``H (m, 15)``, ``Rm (m, m)``.
+        """Kalman update with innovation ``y = z - h(x) (m,)``, ``H (m, 15)`` or
+        ``(m, n)`` (a 15-column ``H`` does not see the Gauss-Markov states), ``Rm (m, m)``.
 
         Eq. 26 (gain), 27 (correction, applied to the error state and injected into the
         nominal state), 28 in Joseph form; then the attitude-error reset (Sola eq. 287).
         With gating on (``gate_prob`` set and ``gate``), an update whose NIS exceeds the
         chi-square quantile is skipped; ``gate=False`` fuses it regardless (recovery).
         """
+        if H.shape[1] < self.n:
+            H = np.pad(H, ((0, 0), (0, self.n - H.shape[1])))
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + Rm
@@ -289,11 +318,11 @@ class ErrorStateEKF:
             return UpdateOutcome(y, S, nis, False)
         K = PHt @ S_inv
         dx = K @ y
-        IKH = np.eye(15) - K @ H
+        IKH = np.eye(self.n) - K @ H
         P = IKH @ P @ IKH.T + K @ Rm @ K.T
         self._inject(dx)
         # reset Jacobian G = I - [dtheta / 2]x on the attitude block
-        G = np.eye(15)
+        G = np.eye(self.n)
         G[TH_, TH_] -= 0.5 * skew(dx[TH_])
         P = G @ P @ G.T
         self.P = 0.5 * (P + P.T)
@@ -306,3 +335,4 @@ class ErrorStateEKF:
         self.q = q / np.linalg.norm(q)
         self.b_g = self.b_g + dx[BG_]
         self.b_a = self.b_a + dx[BA_]
+        self.gm = self.gm + dx[15:]

@@ -152,6 +152,25 @@ def calibration(d: Mapping[str, Any], name: str) -> str:
               "`cam_floor_px`: mean of log(median NIS / 1.386)^2, mean of the log):", ""]
     lines += [f"- {t['x'][0]:g}, {t['x'][1]:g}: {t['objective']:.3f}, {t['bias']:+.3f}"
               for t in best]
+    if d.get("grid_bias"):
+        gb = sorted(d["grid_bias"], key=lambda t: t["objective"])
+        off = next(t for t in gb if t["x"][0] == 0)
+        lines += ["", "Best grid points for the slow error (`cam_bias_frac`, "
+                  "`cam_bias_tau_s`: mean absolute deviation of the modelled from the "
+                  "measured autocorrelation of `e / sigma`, lags up to 1 s; "
+                  f"{off['objective']:.3f} without the bias states):", ""]
+        lines += [f"- {t['x'][0]:g}, {t['x'][1]:g} s: {t['objective']:.3f}" for t in gb[:3]]
+        lags = (1, 2, 3, 5, 10, 20)
+        lines += ["", "Median over logs of the autocorrelation of `e / sigma` at a lag of "
+                  "L frames (what steps 3 and 4 fit):", "",
+                  "| methods | " + " | ".join(f"L = {x}" for x in lags) + " |",
+                  "|---|" + "---|" * len(lags)]
+        for label, keep in (("orb_lk, ours", lambda m: m != "fpc"),
+                            ("fpc", lambda m: m == "fpc")):
+            acfs = [r["acf"] for r in d["per_log"] if keep(r["method"]) and r.get("acf")]
+            cells = [_f(float(np.median([a[x - 1] for a in acfs if len(a) >= x])), 2)
+                     if any(len(a) >= x for a in acfs) else "-" for x in lags]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines += ["", "| log | method | frames | median NIS / 1.386 | mean NIS / 2 | lag-1 |",
               "|---|---|---|---|---|---|"]
     for r in sorted(d["per_log"], key=lambda r: (r["method"], r["log"])):

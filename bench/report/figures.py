@@ -45,6 +45,19 @@ def color(method: str, methods: list[str] | None = None) -> str:
     return _OTHER[others.index(method) % len(_OTHER)] if method in others else _OTHER[0]
 
 
+_LINESTYLES = ("-", "--", ":", "-.")
+
+
+def linestyle(method: str, methods: list[str] | None = None) -> str:
+    """A line style that, with :func:`color`, tells methods apart once the colours repeat:
+    each round through the palette takes the next style (as :func:`marker` for points)."""
+    if method in _COLORS:
+        return _LINESTYLES[0]
+    others = [m for m in (methods or [method]) if m not in _COLORS]
+    i = others.index(method) if method in others else 0
+    return _LINESTYLES[(i // len(_OTHER)) % len(_LINESTYLES)]
+
+
 def marker(method: str, methods: list[str] | None = None) -> str:
     """A marker that, with :func:`color`, tells methods apart once the colours repeat
     (more plug-ins than colours): each round through the palette takes the next shape."""

@@ -18,6 +18,7 @@ from bench.report.figures import (
     _state_series,
     _time_s,
     color,
+    linestyle,
     log_axis,
     log_series,
     new_figure,
@@ -78,7 +79,8 @@ def fig_nees(run: RunData, traj: str, log: str, out_dir: Path) -> list[Path]:
     methods = list(series)
     t0 = min(int(s["t_ns"][0]) for s in series.values())
     lo, hi = chi2.ppf([0.025, 0.975], NEES_DOF)
-    with new_figure(figsize=(8, 3.4)) as fig:
+    # wide: the legend (one line per method) sits right of the axes, not on the data
+    with new_figure(figsize=(10.5, 3.4)) as fig:
         ax = fig.subplots()
         ax.axhspan(lo, hi, color="0.85", label=f"95 % band ({lo:.1f}-{hi:.1f})")
         ax.axhline(NEES_DOF, color="black", lw=0.8, ls="--", label=f"expected ({NEES_DOF})")
@@ -90,12 +92,13 @@ def fig_nees(run: RunData, traj: str, log: str, out_dir: Path) -> list[Path]:
                 continue
             frac = float(np.mean((n[ok] >= lo) & (n[ok] <= hi)))
             ax.plot(_time_s(s, t0)[ok], n[ok], color=color(m, methods), lw=1.0,
+                    ls=linestyle(m, methods),
                     label=f"{method_label(m)}: mean {np.mean(n[ok]):.3g}, "
                           f"{100 * frac:.0f} % in band")
         log_axis(ax, "y")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("NEES (p, v, attitude)")
-        ax.legend(loc="best", fontsize=7)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0)
         ax.set_title(f"{traj_title(traj)}, log {log}: NEES over time"
                      + not_shown(run, log, methods))
         return save(fig, out_dir, f"nees_{slug(log)}")

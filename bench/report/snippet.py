@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -75,8 +77,9 @@ def summary_markdown(run: RunData, run_arg: str, methods: list[str] | None = Non
              f"{'; fused at commit ' + ', '.join(fused) if fused else ''}; {cpu}, {thr} threads; "
              f"{dates[0] if dates else '?'}.", "",
              f"Cells: {pos[1]} (m) / {vel[1]} of the fused estimate (m/s); Meas.: mean over "
-             "logs of the camera measurement's velocity RMSE before fusion (m/s); ms: mean "
-             "per-frame time of the method alone.", ""]
+             "logs of the camera measurement's velocity RMSE before fusion (m/s; a flow "
+             "against the frame interval's mean velocity); ms: mean per-frame time of the "
+             "method alone.", ""]
     header = ["method", *logs, "Meas. (m/s)", "ms/frame", "Hz"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for m in (methods if methods else run.methods(d)):
@@ -188,6 +191,30 @@ def replace_block(doc: str | Path, name: str, body: str) -> None:
                          f"'<!-- bench:results-end {name} -->'")
     body = body if body.endswith("\n") else body + "\n"
     doc.write_text(pat.sub(lambda mt: mt.group(1) + body + mt.group(3), text, count=1))
+
+
+def stored_block(name: str, render: Callable[[Any], str], *, from_json: Path | None,
+                 measure: Callable[[], Any], json_out: Path | None = None,
+                 doc: Path | None = None) -> None:
+    """The command line of a script whose block renders a stored measurement: read
+    ``from_json`` (measure nothing) or ``measure()`` and store it in ``json_out``; then
+    write ``render(data)`` into block ``name`` of ``doc``, or print it."""
+    import json
+
+    if from_json is not None:
+        data = json.loads(Path(from_json).read_text())
+    else:
+        data = measure()
+        if json_out is not None:
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            json_out.write_text(json.dumps(data, indent=1) + "\n")
+            print(f"wrote {json_out}")
+    text = render(data)
+    if doc is not None:
+        replace_block(doc, name, text)
+        print(f"wrote block '{name}' of {doc}")
+    else:
+        print(text)
 
 
 def write_snippet(run_dir: str | Path, doc: str | Path, name: str | None = None) -> str:

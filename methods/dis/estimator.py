@@ -10,7 +10,11 @@ medium presets trade accuracy for time; ``preset`` picks one and ``finest_scale`
 Per frame: the flow of the previous frame into this one on the whole image (DIS needs
 the context of its pyramid), sampled every ``stride`` px over the central ``crop`` of
 the frame; samples farther than ``outlier_k`` robust standard deviations (1.4826 MAD)
-from the per-axis median are dropped, and the mean of the rest is ``disp_px``. The
+from the per-axis median are dropped, and the mean of the rest is ``disp_px``, with its
+covariance from their spread (:func:`bench.fusion.noise.mean_flow_cov_px2`, as the
+feature trackers'; without it the back-end gave DIS the default of a method that
+reports nothing, well above its error, and the fused velocity fell behind the raw
+one). The
 kept samples go out as ``points_px`` / ``flow_px`` so the back-end removes each one's
 rotational flow exactly (its mean of derotated flow is then over the same samples).
 
@@ -34,6 +38,7 @@ import numpy as np
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError
 from bench.estimator import Frame, Measurement, VelocityEstimator, check_image
+from bench.fusion.noise import mean_flow_cov_px2
 from bench.tracking import StageClock, ideal_flow
 
 PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
@@ -42,6 +47,8 @@ PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
 #: Floor of the robust spread, px: on a pure translation the MAD is ~0 and would reject
 #: samples for differences far below DIS's own accuracy.
 MIN_SPREAD_PX = 0.01
+#: Samples the covariance's spread is taken from, at most (an even subset of the kept).
+COV_SAMPLES = 2000
 
 
 def robust_inliers(flow_px: np.ndarray, k: float) -> np.ndarray:
@@ -144,7 +151,7 @@ class DisEstimator(VelocityEstimator):
         rows, cols, pts = self._grid
         f = flow[rows, cols].reshape(-1, 2).astype(np.float64)
         keep = robust_inliers(f, self.conf["outlier_k"]) & np.isfinite(f).all(axis=1)
-        _, f_ideal, inside = ideal_flow(pts, f, self.calib)  # f itself when pinhole
+        p_ideal, f_ideal, inside = ideal_flow(pts, f, self.calib)  # f itself when pinhole
         if inside is not None:  # samples outside the lens model's invertible region
             keep &= inside
         n, n_in = len(f), int(keep.sum())
@@ -154,11 +161,19 @@ class DisEstimator(VelocityEstimator):
             clock.lap("reduce")
             return Measurement.invalid(frame.t_ns, diagnostics={**diag, **clock.diagnostics()},
                                        **counts)
-        f_in, f_ideal = f[keep], f_ideal[keep]
+        f_in, p_ideal, f_ideal = f[keep], p_ideal[keep], f_ideal[keep]
         diag["flow_std_u_px"] = float(f_ideal[:, 0].std())
         diag["flow_std_v_px"] = float(f_ideal[:, 1].std())
         disp = f_ideal.mean(axis=0)
+        # the covariance of that mean from the samples' spread about their affine field,
+        # as the feature trackers report theirs (the back-end's feature correlation
+        # covers the neighbouring samples of a dense field sharing their errors). The
+        # spread from an even subset (its cost grows with the count: ~11 ms at the
+        # default's 16k samples), scaled to the mean of all n_in
+        step = max(1, -(-n_in // COV_SAMPLES))
+        cov = mean_flow_cov_px2(p_ideal[::step], f_ideal[::step]) * (
+            len(f_ideal[::step]) / n_in)
         clock.lap("reduce")
         return Measurement(t_ns=frame.t_ns, valid=True, disp_px=disp, points_px=pts[keep],
-                           flow_px=f_in, diagnostics={**diag, **clock.diagnostics()},
-                           **counts)
+                           flow_px=f_in, cov_disp_px2=cov,
+                           diagnostics={**diag, **clock.diagnostics()}, **counts)
