@@ -376,14 +376,15 @@ def _acf(d: Mapping[str, Any], R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lags 1 .. ``ACF_MAX_LAG_S``; pairs of frames both fused (a gap is not bridged)."""
     w = d["e"] / np.sqrt(np.diagonal(R, axis1=1, axis2=2))
     w = np.clip(w, -5.0, 5.0)  # one gross error does not set the correlation
-    pos = {int(f): i for i, f in enumerate(d["frame"])}
+    frame = np.asarray(d["frame"])  # increasing frame indices of the fused frames
     n_lag = max(1, int(round(ACF_MAX_LAG_S / d["dt_s"])))
     lags, acf = [], []
     for lag in range(1, n_lag + 1):
-        pairs = [(i, pos[f + lag]) for f, i in pos.items() if f + lag in pos]
-        if len(pairs) < 20:
+        b = np.minimum(np.searchsorted(frame, frame + lag), len(frame) - 1)
+        a = np.nonzero(frame[b] == frame + lag)[0]  # frames whose frame + lag was fused
+        if len(a) < 20:
             break
-        a, b = np.array(pairs).T
+        b = b[a]
         acf.append(np.mean([np.corrcoef(w[a, k], w[b, k])[0, 1] for k in range(2)]))
         lags.append(lag)
     return np.array(lags), np.array(acf)

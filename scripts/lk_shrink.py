@@ -46,7 +46,8 @@ def measure_log(result: dict[str, Any], rec: dict[str, Any]) -> dict[str, Any]:
     ex = ExactFlow.from_log(log)
     if ex is None:
         raise SystemExit(f"{log.name}: no truth.npz (not a generated log)")
-    cam, f_px = log.calib.camera, float(ex.K[0, 0])
+    cam = log.calib.camera
+    R_bc = np.asarray(cam.R_body_camera, dtype=float)
     v_gt, v_tr, v_ex, per_frame = [], [], [], []
     for k, m in enumerate(rec["measurements"]):
         if k == 0 or not m.valid or m.points_px is None or len(m.points_px) == 0:
@@ -56,18 +57,17 @@ def measure_log(result: dict[str, Any], rec: dict[str, Any]) -> dict[str, Any]:
         if ok.sum() < 8:
             continue
         pts, fl, fe = m.points_px[ok], m.flow_px[ok], exact[ok]
-        (Rc0, _), (Rc1, c1) = ex._pose(k - 1), ex._pose(k)
-        c0 = ex.c_world_m[k - 1]
+        (Rc0, c0), (Rc1, c1) = ex._pose(k - 1), ex._pose(k)
         dt = (int(ex.frame_t_ns[k]) - int(ex.frame_t_ns[k - 1])) * 1e-9
         depth = -c1[2] / Rc1[2, 2]  # along the optical axis to the floor z = 0
-        R_c1_c0 = Rc1.T @ Rc0
-        vel = []
-        for flow in (fl, fe):
-            p0, f0 = geometry.undistort_flow(pts, flow, cam)
-            t = geometry.derotate_flow(p0, f0, ex.K, R_c1_c0).mean(axis=0)
-            vel.append(-(depth / f_px) * t / dt)
-        v_tr.append(vel[0])
-        v_ex.append(vel[1])
+        # the true rotation between the frames, as the body's (what the gyro would give)
+        R_b0_b1 = R_bc @ (Rc1.T @ Rc0).T @ R_bc.T
+        v_tr.append(geometry.measured_camera_velocity(
+            calib=cam, dt_s=dt, h_m=depth, w_body_radps=np.zeros(3), R_b0_b1=R_b0_b1,
+            disp_px=None, points_px=pts, flow_px=fl, derotation="exact")[0])
+        v_ex.append(geometry.measured_camera_velocity(
+            calib=cam, dt_s=dt, h_m=depth, w_body_radps=np.zeros(3), R_b0_b1=R_b0_b1,
+            disp_px=None, points_px=pts, flow_px=fe, derotation="exact")[0])
         v_gt.append((Rc1.T @ (c1 - c0) / dt)[:2])
         u = fe.mean(axis=0)
         un = u / max(np.linalg.norm(u), 1e-9)

@@ -290,10 +290,15 @@ class ErrorStateEKF:
         """The chi-square gate of a ``dof``-dimensional update (``inf`` without gating)."""
         return float("inf") if self.gate_prob is None else self._gate(dof)
 
+    def _full(self, H: np.ndarray) -> np.ndarray:
+        """``H`` over all ``n`` error states: a 15-column ``H`` does not see the
+        Gauss-Markov states (zero columns for them)."""
+        return H if H.shape[1] == self.n else np.pad(H, ((0, 0), (0, self.n - H.shape[1])))
+
     def nis(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray) -> float:
         """``y^T S^-1 y`` with ``S = H P H^T + Rm``, the update not applied."""
-        P = self.P[:H.shape[1], :H.shape[1]]
-        S = H @ P @ H.T + Rm
+        H = self._full(H)
+        S = H @ self.P @ H.T + Rm
         return float(y @ np.linalg.solve(0.5 * (S + S.T), y))
 
     def update(self, y: np.ndarray, H: np.ndarray, Rm: np.ndarray, *,
@@ -306,8 +311,7 @@ class ErrorStateEKF:
         With gating on (``gate_prob`` set and ``gate``), an update whose NIS exceeds the
         chi-square quantile is skipped; ``gate=False`` fuses it regardless (recovery).
         """
-        if H.shape[1] < self.n:
-            H = np.pad(H, ((0, 0), (0, self.n - H.shape[1])))
+        H = self._full(H)
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + Rm

@@ -37,12 +37,26 @@ class FigureSkipped(Exception):  # noqa: N818 (control flow, not an error)
 _MARKERS = ("o", "s", "^", "D", "v", "P")
 
 
+def _plugin_index(method: str, methods: list[str] | None) -> int | None:
+    """Position of a plug-in among ``methods``' plug-ins (0 if absent); None for a
+    thesis method, which has a fixed colour."""
+    if method in _COLORS:
+        return None
+    others = [m for m in (methods or [method]) if m not in _COLORS]
+    return others.index(method) if method in others else 0
+
+
 def color(method: str, methods: list[str] | None = None) -> str:
     """A fixed colour per thesis method; plug-ins cycle through the rest."""
-    if method in _COLORS:
-        return _COLORS[method]
-    others = [m for m in (methods or [method]) if m not in _COLORS]
-    return _OTHER[others.index(method) % len(_OTHER)] if method in others else _OTHER[0]
+    i = _plugin_index(method, methods)
+    return _COLORS[method] if i is None else _OTHER[i % len(_OTHER)]
+
+
+def _per_round(styles: tuple[str, ...], method: str, methods: list[str] | None) -> str:
+    """The style of ``method``'s round through the colour palette: the first for the
+    thesis methods and the first round, the next for each later round."""
+    i = _plugin_index(method, methods)
+    return styles[0] if i is None else styles[(i // len(_OTHER)) % len(styles)]
 
 
 _LINESTYLES = ("-", "--", ":", "-.")
@@ -51,21 +65,13 @@ _LINESTYLES = ("-", "--", ":", "-.")
 def linestyle(method: str, methods: list[str] | None = None) -> str:
     """A line style that, with :func:`color`, tells methods apart once the colours repeat:
     each round through the palette takes the next style (as :func:`marker` for points)."""
-    if method in _COLORS:
-        return _LINESTYLES[0]
-    others = [m for m in (methods or [method]) if m not in _COLORS]
-    i = others.index(method) if method in others else 0
-    return _LINESTYLES[(i // len(_OTHER)) % len(_LINESTYLES)]
+    return _per_round(_LINESTYLES, method, methods)
 
 
 def marker(method: str, methods: list[str] | None = None) -> str:
     """A marker that, with :func:`color`, tells methods apart once the colours repeat
     (more plug-ins than colours): each round through the palette takes the next shape."""
-    if method in _COLORS:
-        return _MARKERS[0]
-    others = [m for m in (methods or [method]) if m not in _COLORS]
-    i = others.index(method) if method in others else 0
-    return _MARKERS[(i // len(_OTHER)) % len(_MARKERS)]
+    return _per_round(_MARKERS, method, methods)
 
 
 @contextmanager

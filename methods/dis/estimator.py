@@ -170,9 +170,9 @@ class DisEstimator(VelocityEstimator):
         # covers the neighbouring samples of a dense field sharing their errors). The
         # spread from an even subset (its cost grows with the count: ~11 ms at the
         # default's 16k samples), scaled to the mean of all n_in
-        step = max(1, -(-n_in // COV_SAMPLES))
-        cov = mean_flow_cov_px2(p_ideal[::step], f_ideal[::step]) * (
-            len(f_ideal[::step]) / n_in)
+        sub = slice(None, None, max(1, -(-n_in // COV_SAMPLES)))
+        f_sub = f_ideal[sub]
+        cov = mean_flow_cov_px2(p_ideal[sub], f_sub) * (len(f_sub) / n_in)
         clock.lap("reduce")
         return Measurement(t_ns=frame.t_ns, valid=True, disp_px=disp, points_px=pts[keep],
                            flow_px=f_in, cov_disp_px2=cov,
