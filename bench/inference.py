@@ -15,11 +15,13 @@ name               precision  runtime
 ``openvino_bf16``  bf16       OpenVINO with ``INFERENCE_PRECISION_HINT=bf16``
 =================  =========  ====================================================
 
-A bf16 backend is offered only on a CPU that has bf16 instructions (``avx512_bf16`` or
-``amx_bf16``; OpenVINO: its ``OPTIMIZATION_CAPABILITIES`` lists ``BF16``); elsewhere it
-is reported unavailable and skipped, never silently run in f32 under a bf16 name. A
-missing optional runtime (openvino) is skipped the same way. int8 needs a calibrated,
-quantised model (NNCF), which the suite does not ship: not offered.
+A reduced-precision backend is offered only where :func:`capabilities` allows it: the one
+decision that reads the CPU's flags (``avx512_bf16`` / ``amx_bf16``, VNNI, AMX), torch's
+oneDNN and OpenVINO's ``OPTIMIZATION_CAPABILITIES``, masked by a simulated CPU class
+(``OFBENCH_CPU_CLASS``, :data:`CPU_CLASSES`) so that tests and CI can run any machine as a
+smaller class. Elsewhere it is reported unavailable and skipped, never silently run in f32
+under a bf16 name. A missing optional runtime (openvino) is skipped the same way. int8
+needs a calibrated, quantised model (NNCF), which the suite does not ship: not offered.
 
 The agreement check is the caller's (:class:`Agreement`): the patch CNN compares kept
 sets at its operating thresholds, SuperPoint its top-k keypoints. Reduced precision is
@@ -166,6 +168,19 @@ def onnx_model(spec: NetSpec, beside: str | Path | None = None) -> tuple[Path | 
 
 
 # --------------------------------------------------------------------------- capabilities
+#: Simulated CPU classes (``OFBENCH_CPU_CLASS``): the reduced-precision features each class
+#: offers. The usable set is the class's set intersected with what this machine has, so a
+#: test or a CI step can take any machine down to a smaller class, never up.
+CPU_CLASSES: dict[str, frozenset[str] | None] = {
+    "native": None,                                         # this machine as it is
+    "intel_avx2": frozenset(),                              # no bf16, no VNNI (e.g. Skylake)
+    "intel_avx512_vnni": frozenset({"vnni"}),               # VNNI, no bf16 (Cascade Lake)
+    "intel_amx": frozenset({"bf16", "vnni", "amx"}),        # Sapphire Rapids and later
+    "amd_avx512_bf16": frozenset({"bf16", "vnni"}),         # Zen 4 / Zen 5, no AMX
+}
+CPU_CLASS_ENV = "OFBENCH_CPU_CLASS"
+
+
 @lru_cache(maxsize=1)
 def cpu_flags() -> frozenset[str]:
     """The CPU's feature flags (``/proc/cpuinfo``; empty where unreadable)."""
@@ -178,9 +193,79 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
+@dataclass(frozen=True)
+class Capabilities:
+    """What reduced precision this process may use, by every layer that can refuse it.
+
+    ``bf16`` / ``vnni`` / ``amx``: the CPU has the instructions (flags) and the simulated
+    class allows them. ``torch_bf16``: also torch's oneDNN says bf16 is supported.
+    ``openvino``: OpenVINO's ``OPTIMIZATION_CAPABILITIES`` for the CPU, less what the
+    class lacks (``BF16`` without bf16, ``INT8`` without VNNI/AMX); empty if not installed.
+    """
+
+    cpu_class: str
+    bf16: bool
+    vnni: bool
+    amx: bool
+    torch_bf16: bool
+    openvino: frozenset[str]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"cpu_class": self.cpu_class, "bf16": self.bf16, "vnni": self.vnni,
+                "amx": self.amx, "torch_bf16": self.torch_bf16,
+                "openvino": sorted(self.openvino)}
+
+
+def cpu_class() -> str:
+    """The simulated CPU class in force (``native`` unless ``OFBENCH_CPU_CLASS`` says)."""
+    name = os.environ.get(CPU_CLASS_ENV, "").strip() or "native"
+    if name not in CPU_CLASSES:
+        raise InferenceError(f"{CPU_CLASS_ENV}={name!r} is not a CPU class "
+                             f"(one of {', '.join(CPU_CLASSES)})")
+    return name
+
+
+def capabilities() -> Capabilities:
+    """The one decision on bf16, VNNI and AMX (CPU flags, torch, OpenVINO, simulated class)."""
+    return _capabilities(cpu_class())
+
+
+@lru_cache(maxsize=8)
+def _capabilities(cls: str) -> Capabilities:
+    flags = cpu_flags()
+    have = set()
+    if {"avx512_bf16", "amx_bf16"} & flags:
+        have.add("bf16")
+    if {"avx512_vnni", "avx_vnni", "amx_int8"} & flags:
+        have.add("vnni")
+    if "amx_tile" in flags:
+        have.add("amx")
+    allowed = CPU_CLASSES[cls]
+    if allowed is not None:
+        have &= allowed
+    torch_bf16 = False
+    if "bf16" in have:
+        try:
+            import torch
+
+            torch_bf16 = bool(torch.backends.mkldnn.is_available()
+                              and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except Exception:  # an old or odd torch build: no bf16 through torch
+            torch_bf16 = False
+    ov_caps: set[str] = set()
+    if openvino_available():
+        ov_caps = set(_ov_core().get_property("CPU", "OPTIMIZATION_CAPABILITIES"))
+        if "bf16" not in have:
+            ov_caps.discard("BF16")
+        if not {"vnni", "amx"} & have:
+            ov_caps.discard("INT8")
+    return Capabilities(cls, "bf16" in have, "vnni" in have, "amx" in have, torch_bf16,
+                        frozenset(ov_caps))
+
+
 def cpu_has_bf16() -> bool:
-    """bf16 arithmetic in hardware (AVX-512 BF16 or AMX-BF16)."""
-    return bool({"avx512_bf16", "amx_bf16"} & cpu_flags())
+    """bf16 arithmetic usable here (hardware bf16, allowed by the CPU class)."""
+    return capabilities().bf16
 
 
 @lru_cache(maxsize=1)
@@ -199,17 +284,20 @@ def openvino_available() -> bool:
 
 
 def unavailable_reason(name: str) -> str | None:
-    """Why backend ``name`` cannot run here, or None."""
+    """Why backend ``name`` cannot run here, or None (from :func:`capabilities`)."""
     if name not in BACKENDS:
         return f"unknown backend {name!r} (one of {', '.join(BACKENDS)})"
-    if name == "torch_bf16" and not cpu_has_bf16():
-        return "CPU has no bf16 instructions"
+    caps = capabilities()
+    where = "" if caps.cpu_class == "native" else f", CPU class {caps.cpu_class}"
+    if name == "torch_bf16" and not caps.torch_bf16:
+        return ("CPU has no bf16 instructions" if not caps.bf16
+                else "torch's oneDNN has no bf16 here") + where
     if name.startswith("openvino"):
         if not openvino_available():
             return "openvino not installed (pip install ofbench[openvino])"
-        caps = _ov_core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")
-        if name == "openvino_bf16" and "BF16" not in caps:
-            return "CPU has no bf16 instructions (OpenVINO capabilities: " + ",".join(caps) + ")"
+        if name == "openvino_bf16" and "BF16" not in caps.openvino:
+            return ("CPU has no bf16 instructions (OpenVINO capabilities: "
+                    + ",".join(sorted(caps.openvino)) + ")" + where)
     if name == "onnx":
         try:
             import onnxruntime  # noqa: F401
@@ -429,6 +517,8 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
         reason = "forced, agrees with f32"
     elif len(built) > 1 or report.get(chosen.name, {}).get("ok"):
         reason = "fastest agreeing" + ("" if len(built) > 1 else " (only one)")
-    return Choice(chosen, {"backend": chosen.name, "precision": chosen.precision,
-                           "threads": chosen.threads, "backend_reason": reason,
-                           "backend_candidates": report})
+    out = {"backend": chosen.name, "precision": chosen.precision, "threads": chosen.threads,
+           "backend_reason": reason, "backend_candidates": report}
+    if cpu_class() != "native":  # a simulated class is part of what the result measured
+        out["cpu_class"] = cpu_class()
+    return Choice(chosen, out)

@@ -99,3 +99,24 @@ def small_synth_floor(monkeypatch: pytest.MonkeyPatch, synth_texture_cache: Path
 
     monkeypatch.setattr(phenomena, "TEXTURE_MIN_SIZE", 512)
     monkeypatch.setenv("OFBENCH_CACHE", str(synth_texture_cache))
+
+
+@pytest.fixture
+def cpu_class(monkeypatch: pytest.MonkeyPatch):
+    """``cpu_class("intel_avx2")`` runs the rest of the test as that CPU class, on any
+    machine: every layer (torch, OpenVINO, the backend choice) sees only what it offers."""
+    from bench import inference
+
+    def use(name: str) -> inference.Capabilities:
+        monkeypatch.setenv(inference.CPU_CLASS_ENV, name)
+        inference._capabilities.cache_clear()  # a test may have faked the CPU's flags
+        return inference.capabilities()
+
+    yield use
+    inference._capabilities.cache_clear()
+
+
+@pytest.fixture
+def no_bf16(cpu_class) -> None:
+    """A CPU without bf16 (or VNNI): f32 everywhere."""
+    cpu_class("intel_avx2")

@@ -82,10 +82,9 @@ def test_f32_backends_match_torch(name):
     np.testing.assert_allclose(b(_x(3))[0], ref[:3], atol=1e-5)  # dynamic batch
 
 
-def test_unknown_and_unavailable_backends(monkeypatch):
+def test_unknown_and_unavailable_backends(monkeypatch, no_bf16):
     with pytest.raises(inf.InferenceError, match="unknown"):
         inf.make_backend(_spec(), "tpu")
-    monkeypatch.setattr(inf, "cpu_has_bf16", lambda: False)
     assert "bf16" in inf.unavailable_reason("torch_bf16")
     monkeypatch.setattr(inf, "openvino_available", lambda: False)
     assert "openvino" in inf.unavailable_reason("openvino")
@@ -93,9 +92,47 @@ def test_unknown_and_unavailable_backends(monkeypatch):
         inf.make_backend(_spec(), "openvino_bf16")
 
 
-def test_choice_keeps_only_agreeing_backends_and_reports_why(monkeypatch):
+@pytest.mark.parametrize("cls", sorted(inf.CPU_CLASSES))
+def test_every_cpu_class_gets_only_what_it_offers(cpu_class, cls):
+    caps = cpu_class(cls)
+    offered = inf.CPU_CLASSES[cls]
+    have = {f for f in ("bf16", "vnni", "amx") if getattr(caps, f)}
+    assert offered is None or have <= offered
+    assert caps.torch_bf16 <= caps.bf16 and ("BF16" in caps.openvino) <= caps.bf16
+    bf16_runs = [n for n in ("torch_bf16", "openvino_bf16") if inf.unavailable_reason(n) is None]
+    assert caps.bf16 or not bf16_runs
     spec, x = _spec(), _x()
-    monkeypatch.setattr(inf, "cpu_has_bf16", lambda: False)
+    ch = inf.choose_backend(spec, "auto", candidates=("openvino_bf16", "torch_bf16", "onnx"),
+                            probes=[x], agreement=lambda r, g: {"ok": True},
+                            timing_input=x, threads=1, repeats=1)
+    assert ch.report["precision"] == "f32" or caps.bf16
+
+
+@pytest.mark.parametrize(("cls", "want"), [
+    ("native", {"bf16", "vnni", "amx"}), ("intel_amx", {"bf16", "vnni", "amx"}),
+    ("amd_avx512_bf16", {"bf16", "vnni"}), ("intel_avx512_vnni", {"vnni"}),
+    ("intel_avx2", set())])
+def test_cpu_class_masks_an_amx_machine(monkeypatch, cpu_class, cls, want):
+    # the decision logic on a faked Sapphire Rapids, whatever this machine is
+    amx = frozenset({"avx2", "avx512f", "avx512_bf16", "avx512_vnni", "amx_tile", "amx_bf16",
+                     "amx_int8"})
+    monkeypatch.setattr(inf, "cpu_flags", lambda: amx)
+    caps = cpu_class(cls)
+    assert {f for f in ("bf16", "vnni", "amx") if getattr(caps, f)} == want
+    if inf.openvino_available():
+        assert ("BF16" in caps.openvino) <= ("bf16" in want)
+        assert ("INT8" in caps.openvino) <= bool(want)
+    if "bf16" not in want:
+        assert "bf16" in inf.unavailable_reason("torch_bf16")
+
+
+def test_unknown_cpu_class_is_one_clear_error(cpu_class):
+    with pytest.raises(inf.InferenceError, match="not a CPU class"):
+        cpu_class("pentium")
+
+
+def test_choice_keeps_only_agreeing_backends_and_reports_why(no_bf16):
+    spec, x = _spec(), _x()
     ch = inf.choose_backend(spec, "auto", candidates=("torch_bf16", "onnx", "torch_cl"),
                             probes=[x], agreement=_close, timing_input=x, threads=1, repeats=1)
     rep = ch.report

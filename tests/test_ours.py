@@ -191,10 +191,7 @@ def test_threads_zero_means_the_runs_pinned_count(monkeypatch):
     assert PatchScorer(FeatureScoreNet(), backend="onnx", threads=1).threads == 1
 
 
-def test_cpu_without_bf16_falls_back_cleanly(monkeypatch):
-    import bench.inference
-
-    monkeypatch.setattr(bench.inference, "cpu_has_bf16", lambda: False)
+def test_cpu_without_bf16_falls_back_cleanly(no_bf16):
     with pytest.raises(ModelError, match="bf16"):
         PatchScorer(FeatureScoreNet(), backend="torch_bf16")
     scorer = PatchScorer(FeatureScoreNet(), backend="auto")
