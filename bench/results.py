@@ -25,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from bench import measurements_io
 from bench.errors import BenchError
+from bench.names import safe_component
 
 
 def stable_hash(obj: Any, n: int = 16) -> str:
@@ -46,6 +48,11 @@ def _plain(x: Any) -> Any:
     if isinstance(x, tuple | set):
         return list(x)
     return str(x)
+
+
+def plain_copy(obj: Any) -> Any:
+    """``obj`` as its JSON text holds it (what a stored result reads back)."""
+    return json.loads(json.dumps(obj, default=_plain))
 
 
 def files_hash(paths: Iterable[Path]) -> str:
@@ -106,8 +113,8 @@ def atomic_write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-#: Version of the stored-measurement file format (``measurements/<key>.pkl``).
-MEASUREMENTS_FORMAT = 1
+#: Version of the stored-measurement file format (``measurements/<key>.npz``).
+MEASUREMENTS_FORMAT = measurements_io.MEASUREMENTS_FORMAT
 
 
 class ResultStore:
@@ -152,10 +159,10 @@ class ResultStore:
                 fcntl.flock(f, fcntl.LOCK_UN)
 
     def result_path(self, key: str) -> Path:
-        return self.run_dir / "results" / f"{key}.json"
+        return self.run_dir / "results" / f"{self._key(key)}.json"
 
     def series_path(self, key: str) -> Path:
-        return self.run_dir / "series" / f"{key}.npz"
+        return self.run_dir / "series" / f"{self._key(key)}.npz"
 
     def get(self, key: str) -> dict[str, Any] | None:
         p = self.result_path(key)
@@ -174,33 +181,53 @@ class ResultStore:
         atomic_write_json(self.result_path(key), {**result, "key": key})
 
     def measurements_path(self, mkey: str) -> Path:
-        return self.run_dir / "measurements" / f"{mkey}.pkl"
+        return self.run_dir / "measurements" / f"{self._key(mkey)}.npz"
+
+    def legacy_measurements_path(self, mkey: str) -> Path:
+        """Where an older version stored the pass as a pickle (read only if trusted)."""
+        return self.run_dir / "measurements" / f"{self._key(mkey)}.pkl"
 
     def put_measurements(self, mkey: str, record: Mapping[str, Any]) -> None:
-        """Store one front-end pass (``bench.runner.measurements_record``), atomically.
+        """Store one front-end pass (``bench.runner.measurements_record``), atomically, as
+        an ``.npz`` that cannot carry code (:mod:`bench.measurements_io`); an older
+        pickle of the same pass is removed.
 
-        A pickle: the run directory's own cache, written and read by this suite only.
+        Raises:
+            MeasurementsError: the record holds a value the format cannot store.
         """
-        import pickle
+        atomic_write_bytes(self.measurements_path(mkey), measurements_io.encode(record))
+        self.legacy_measurements_path(mkey).unlink(missing_ok=True)
 
-        atomic_write_bytes(self.measurements_path(mkey),
-                           pickle.dumps(dict(record), protocol=pickle.HIGHEST_PROTOCOL))
+    def get_measurements(self, mkey: str, *,
+                         trust_pickles: bool = False) -> dict[str, Any] | None:
+        """A stored front-end pass, or None when none is stored.
 
-    def get_measurements(self, mkey: str) -> dict[str, Any] | None:
-        """A stored front-end pass, or None (absent, unreadable or of another format)."""
-        import pickle
+        An older version's pickle is loaded only with ``trust_pickles`` (it can run
+        code); without, it raises :class:`~bench.measurements_io.PickledMeasurementsError`.
 
+        Raises:
+            MeasurementsError: unreadable, of another format version, of another pass, or
+                (untrusted) a pickle; the message names the file and says what to do.
+        """
         p = self.measurements_path(mkey)
-        if not p.is_file():
-            return None
-        try:
-            rec = pickle.loads(p.read_bytes())
-        except Exception:  # a cache: anything unreadable is computed again
-            return None
-        if not isinstance(rec, dict) or rec.get("format") != MEASUREMENTS_FORMAT \
-                or rec.get("mkey") != mkey:
-            return None
+        if p.is_file():
+            rec = measurements_io.decode(p.read_bytes(), str(p))
+        else:
+            old = self.legacy_measurements_path(mkey)
+            if not old.is_file():
+                return None
+            if not trust_pickles:
+                raise measurements_io.PickledMeasurementsError(
+                    measurements_io.pickle_refusal(old))
+            rec, p = measurements_io.load_pickle(old), old
+        if rec.get("mkey") != mkey:
+            raise measurements_io.MeasurementsError(
+                f"{p}: holds the measurements of {rec.get('mkey')!r}, not of {mkey}")
         return rec
+
+    def _key(self, key: str) -> str:
+        """A result or measurements key from a (possibly foreign) result: one file name."""
+        return safe_component(key, f"{self.run_dir}: result key")
 
     def all(self) -> list[dict[str, Any]]:
         d = self.run_dir / "results"

@@ -24,8 +24,16 @@ from bench.config import Overrides
 from bench.errors import BenchError, LogError
 from bench.estimator import Measurement, VelocityEstimator
 from bench.logio import FlightLog, open_log
+from bench.measurements_io import MeasurementsError, PickledMeasurementsError, pickle_refusal
+from bench.names import safe_component
 from bench.registry import MethodInfo
-from bench.results import MEASUREMENTS_FORMAT, ResultStore, log_fingerprint, stable_hash
+from bench.results import (
+    MEASUREMENTS_FORMAT,
+    ResultStore,
+    log_fingerprint,
+    plain_copy,
+    stable_hash,
+)
 
 log_ = logging.getLogger(__name__)
 
@@ -67,6 +75,9 @@ class RunOptions:
     #: back-end settings or code re-fuses them instead of running the front-end again
     keep_measurements: bool = True
     machine: dict[str, Any] = field(default_factory=dict)
+    #: load an older version's pickled measurements (they can run code: only a run
+    #: folder the user trusts, ``--trust-pickles``); without, they are measured again
+    trust_pickles: bool = False
 
 
 @dataclass
@@ -277,9 +288,12 @@ def measurements_record(job: _Job, res: Mapping[str, Any]) -> dict[str, Any]:
     cand_i = _candidate_frame(ms)
     slim = [m if i == cand_i or not m.extras else dataclasses.replace(m, extras={})
             for i, m in enumerate(ms)]
+    # identity and machine as the result JSON holds them (plain values only)
+    plain = plain_copy({"identity": res["method"]["identity"],
+                        "machine": res.get("machine", {})})
     return {"format": MEASUREMENTS_FORMAT, "mkey": job.mkey, "method": job.info.name,
             "trial": job.trial, "measurements": slim, "times_ns": list(job.times_ns),
-            "identity": res["method"]["identity"], "machine": res.get("machine", {})}
+            **plain}
 
 
 def _features_summary(ms: Sequence[Measurement]) -> dict[str, float]:
@@ -339,12 +353,16 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                      lambda job: base(job.info, trial, logrec), summary,
                      keep=keep if opts.keep_measurements else None)
 
+    warned: set[str] = set()  # one warning per kind of unusable stored measurements
     for log_path in logs:
         log_path = Path(log_path)
         try:
             log = open_log(log_path)
             fp = log_fingerprint(log_path)
-        except (LogError, OSError) as exc:
+        except Exception as exc:  # any failure is this log's own: the suite goes on
+            if not isinstance(exc, LogError | OSError):
+                log_.debug("opening %s failed", log_path, exc_info=True)
+                exc = f"{log_path}: cannot be opened ({type(exc).__name__}: {exc})"
             for info in methods:
                 for trial in range(opts.trials):
                     key = stable_hash(["log-error", str(log_path), info.name, trial])
@@ -379,7 +397,7 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                 job = _Job(info, trial, key, params[info.name], count_source=source,
                            mkey=mkey)
                 if not opts.force and opts.keep_measurements:
-                    job.stored = store.get_measurements(mkey)
+                    job.stored = _stored_pass(store, mkey, opts, warned)
                 if job.stored is not None:
                     refuse.append(job)
                 else:
@@ -395,6 +413,22 @@ def _run(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
                 _log_pass(log, n_frames, matched, opts, trial)
                 finish(matched, log, trial, logrec)
     return summary
+
+
+def _stored_pass(store: ResultStore, mkey: str, opts: RunOptions,
+                 warned: set[str]) -> dict[str, Any] | None:
+    """The stored front-end pass ``mkey`` to re-fuse, or None: the front-end runs again
+    (and stores it anew) when none is stored or the stored one cannot be used (an
+    untrusted older pickle, a corrupt file, another format version)."""
+    try:
+        return store.get_measurements(mkey, trust_pickles=opts.trust_pickles)
+    except PickledMeasurementsError as exc:
+        if "pickle" not in warned:
+            warned.add("pickle")
+            log_.warning("%s; measuring again instead", exc)
+    except MeasurementsError as exc:
+        log_.warning("%s; measuring again", exc)
+    return None
 
 
 def _emitter(store: ResultStore, summary: RunSummary,
@@ -484,7 +518,7 @@ def _finish_jobs(jobs: list[_Job], log: FlightLog, fconf: Mapping[str, Any], opt
             if keep is not None and job.error is None and job.measurements:
                 try:
                     keep(job, res)
-                except OSError as exc:  # a cache; the result itself is still written
+                except (OSError, MeasurementsError) as exc:  # a cache; the result is kept
                     log_.warning("measurements of %s not stored: %s", job.info.name, exc)
         res["fused_by"] = {k: opts.machine.get(k) for k in ("git_commit", "date", "host")}
         if job.mkey:
@@ -685,6 +719,16 @@ def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
             and (wanted is None or r["method"]["name"] in wanted)]
     if not todo:
         raise BenchError(f"{src_dir}: no ok results to re-fuse")
+    for r in todo:  # keys name files: a foreign result's must be one file name
+        safe_component(r.get("key"), f"{src_dir}: result key")
+        if r.get("mkey"):
+            safe_component(r["mkey"], f"{src_dir}: measurements key of result {r['key']}")
+    if not opts.trust_pickles:  # an older run's pickles: refused before anything runs
+        pickled = [src.legacy_measurements_path(r["mkey"]) for r in todo if r.get("mkey")
+                   and not src.measurements_path(r["mkey"]).is_file()
+                   and src.legacy_measurements_path(r["mkey"]).is_file()]
+        if pickled:
+            raise PickledMeasurementsError(pickle_refusal(pickled[0], len(pickled) - 1))
     # new key of each source result, so a control's count source points into the new run
     fusion_v = fusion_version()
     new_key = {r["key"]: result_key(r["mkey"], fconf, opts.align, fusion_v)
@@ -699,8 +743,9 @@ def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
         try:
             log = open_log(Path(path))
             fp = log_fingerprint(Path(path))
-        except (LogError, OSError) as exc:
-            log_error = f"log: {exc}"
+        except Exception as exc:  # any failure is this log's own: the others go on
+            log_error = (f"log: {exc}" if isinstance(exc, LogError | OSError) else
+                         f"log: {path}: cannot be opened ({type(exc).__name__}: {exc})")
         for r in rs:
             old_fp = r["log"].get("fingerprint")
             key = new_key.get(r["key"]) or stable_hash(["refuse-missing", r["key"], fconf])
@@ -713,8 +758,12 @@ def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
                     "align": opts.align, "refused_from": {"run": str(src_dir), "key": r["key"]},
                     "method": {k: m[k] for k in ("name", "origin", "target", "params")
                                if k in m}}
-            rec = src.get_measurements(r["mkey"]) if r.get("mkey") else None
-            error = log_error
+            rec, error = None, log_error
+            if r.get("mkey"):
+                try:
+                    rec = src.get_measurements(r["mkey"], trust_pickles=opts.trust_pickles)
+                except MeasurementsError as exc:  # corrupt, another version, or not ours
+                    error = error or str(exc)
             if error is None and old_fp is not None and old_fp != fp:
                 error = (f"log: {path} changed since it was measured (content hash {fp} != "
                          f"{old_fp})")

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
+from bench.measurements_io import MeasurementsError
 from bench.registry import resolve
 from bench.results import ResultStore
 from bench.runner import RunOptions, job_keys
@@ -40,7 +41,7 @@ def test_new_fusion_settings_refuse_stored_measurements(tmp_path: Path,
     methods = ["--methods", "orb_lk,sel_random,sel_mineig", "--suite", str(log)]
     assert main(["run", *methods, "--out", str(run), *COMMON]) == 0
     first = _ok(run)
-    assert len(list((run / "measurements").glob("*.pkl"))) == 3
+    assert len(list((run / "measurements").glob("*.npz"))) == 3
 
     # From here on the front-end must not run: a process() call would fail the job.
     from bench import runner
@@ -108,9 +109,10 @@ def test_unreadable_measurements_are_computed_again(tmp_path: Path) -> None:
     info = resolve(["orb_lk"])
     opts = RunOptions(out_dir=tmp_path / "run", warmup_frames=0, progress=False)
     run_suite([log], info, {}, opts)
-    (pkl,) = (tmp_path / "run" / "measurements").glob("*.pkl")
-    pkl.write_bytes(b"not a pickle")
-    assert ResultStore(tmp_path / "run").get_measurements(pkl.stem) is None
+    (npz,) = (tmp_path / "run" / "measurements").glob("*.npz")
+    npz.write_bytes(npz.read_bytes()[:100])  # truncated
+    with pytest.raises(MeasurementsError, match=f"{npz.name}: unreadable measurements file"):
+        ResultStore(tmp_path / "run").get_measurements(npz.stem)
     s = run_suite([log], info, {"fusion": {"cam_floor_px": 0.9}}, opts)
     assert s.computed == 1 and s.refused == 0
 
@@ -137,7 +139,7 @@ def test_bench_refuse_fuses_another_runs_measurements(tmp_path: Path, capsys) ->
     assert cs == {"method": "sel_random", "key": got[("sel_random", 0)]["key"]}
     assert main(["refuse", str(src), "--out", str(dst), *setting]) == 0  # all reused
     assert "0 re-fused, 3 reused" in capsys.readouterr().err
-    for p in (src / "measurements").glob("*.pkl"):
+    for p in (src / "measurements").glob("*.npz"):
         p.unlink()
     code = main(["refuse", str(src), "--out", str(tmp_path / "dst2"), *setting])
     assert code == 3 and "no stored measurements" in capsys.readouterr().err

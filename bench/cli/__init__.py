@@ -27,6 +27,7 @@ COMMANDS = (
     "bench.cli.report_cmd",
     "bench.cli.export_cmd",
     "bench.cli.refuse_cmd",
+    "bench.cli.convert_cmd",
     "bench.cli.perf_cmd",
     "bench.cli.import_cmd",
 )

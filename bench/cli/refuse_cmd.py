@@ -31,6 +31,10 @@ def add_parser(sub) -> None:
                    help="trajectory alignment before the metrics (as `bench run`)")
     p.add_argument("--methods", default=None, metavar="A,B", help="only these methods")
     p.add_argument("--force", action="store_true", help="fuse again results already in --out")
+    p.add_argument("--trust-pickles", action="store_true",
+                   help="load measurements an older version stored as pickles in RUN_DIR "
+                   "(a pickle can run code: only a run folder you trust); without, they are "
+                   "refused")
     p.set_defaults(func=run)
 
 
@@ -43,7 +47,7 @@ def run(args) -> int:
     overrides = config.merge(config.load_file(args.config) if args.config else {},
                              config.parse_set(args.set))
     opts = RunOptions(out_dir=args.out, force=args.force, align=args.align, progress=False,
-                      machine=machine_info())
+                      machine=machine_info(), trust_pickles=args.trust_pickles)
     methods = None if args.methods is None else [m.strip() for m in args.methods.split(",")]
     store = ResultStore(args.out)
     with store.lock(on_wait=lambda msg: print(msg, file=sys.stderr)):

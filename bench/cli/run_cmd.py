@@ -33,6 +33,10 @@ def add_parser(sub) -> None:
                    help="YAML/JSON file of {section: {key: value}} overrides")
     p.add_argument("--trials", type=int, default=1, help="repeat each timing pass N times")
     p.add_argument("--force", action="store_true", help="recompute results already stored")
+    p.add_argument("--trust-pickles", action="store_true",
+                   help="load measurements an older version stored as pickles in --out "
+                   "(a pickle can run code: only a run folder you trust); without, they "
+                   "are measured again")
     p.add_argument("--no-measurements", action="store_true",
                    help="do not store the front-end passes' measurements (RUN/measurements: "
                    "about 10 MB per result with per-feature flows); a back-end change then "
@@ -111,7 +115,8 @@ def run(args) -> int:
     opts = RunOptions(out_dir=out, trials=args.trials, force=args.force,
                       warmup_frames=args.warmup, max_frames=args.max_frames, align=args.align,
                       progress=not args.no_progress, machine=machine_info(pinned),
-                      keep_measurements=not args.no_measurements)
+                      keep_measurements=not args.no_measurements,
+                      trust_pickles=args.trust_pickles)
     with ResultStore(out).lock(on_wait=lambda msg: print(msg, file=sys.stderr, flush=True)):
         if args.realtime:
             from bench.realtime import run_realtime
