@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from bench.checkpoint import load_checkpoint, plain
 from methods.ours.labels import REASON_LK, SURF_FLOOR
 from methods.ours.model import (
     N_PARAMS,
@@ -133,7 +134,8 @@ def train_model(xt: np.ndarray, yt: np.ndarray, xv: np.ndarray, yv: np.ndarray,
     best = {"loss": float("inf"), "epoch": 0, "state": None}
     start = 0
     if ckpt_path.is_file() and not args.fresh:
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        ck = load_checkpoint(ckpt_path, what="training checkpoint",
+                             hint="delete it or pass --fresh to train again")
         if ck.get("run_key") == run_key:
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["opt"])
@@ -169,7 +171,9 @@ def train_model(xt: np.ndarray, yt: np.ndarray, xv: np.ndarray, yv: np.ndarray,
                     "state": {k: v.clone() for k, v in model.state_dict().items()}}
         ckpt_path.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"run_key": run_key, "model": model.state_dict(), "opt": opt.state_dict(),
-                    "history": history, "epoch": epoch + 1, "best": best}, ckpt_path)
+                    "history": plain(history), "epoch": epoch + 1,
+                    "best": {**best, "loss": float(best["loss"]), "epoch": int(best["epoch"])}},
+                   ckpt_path)
         print(f"{tag} epoch {epoch + 1}/{args.epochs}: train loss {h['train_loss']:.4f}, "
               f"val loss {val_loss:.4f}, val AUC {h['val_auc']:.3f} "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)

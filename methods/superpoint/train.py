@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as fn
 
+from bench.checkpoint import load_checkpoint, plain
 from bench.errors import BenchError
 from methods.superpoint import shapes
 from methods.superpoint.model import SuperPointNet
@@ -52,7 +53,8 @@ def _load(work: Path, phase: str, net: torch.nn.Module, opt: torch.optim.Optimiz
     path = _ckpt(work, phase)
     if not path.exists():
         return {"step": 0, "losses": [], "elapsed_s": 0.0}
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = load_checkpoint(path, what=f"{phase} checkpoint",
+                            hint=f"delete it (or use another --work) to train {phase} again")
     net.load_state_dict(state["net"])
     opt.load_state_dict(state["opt"])
     return state["meta"]
@@ -62,7 +64,7 @@ def _save(work: Path, phase: str, net: torch.nn.Module, opt: torch.optim.Optimiz
           meta: dict) -> None:
     work.mkdir(parents=True, exist_ok=True)
     tmp = _ckpt(work, phase).with_suffix(".tmp")
-    torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "meta": meta}, tmp)
+    torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "meta": plain(meta)}, tmp)
     tmp.replace(_ckpt(work, phase))  # atomic: a kill mid-write never corrupts the checkpoint
     (work / f"{phase}_losses.json").write_text(json.dumps(meta))
 
@@ -150,7 +152,8 @@ def _phase_net(args: argparse.Namespace, phase: str) -> SuperPointNet:
     if not path.exists():
         raise BenchError(f"no {phase} checkpoint in {args.work}: run --phases {phase} first")
     net = SuperPointNet(batch_norm=True)
-    net.load_state_dict(torch.load(path, map_location="cpu", weights_only=False)["net"])
+    net.load_state_dict(load_checkpoint(path, what=f"{phase} checkpoint",
+                                        hint=f"run --phases {phase} again")["net"])
     return net.eval()
 
 
