@@ -115,8 +115,8 @@ class LogWriter:
         _write_json(self.tmp / "meta.json", self.meta)
         if truth is not None:
             write_truth(self.tmp / TRUTH_FILE, truth)
-        if self.path.exists():
-            _rmtree(self.path)
+        if self.path.exists() or self.path.is_symlink():
+            _remove_old_log(self.path)
         os.replace(self.tmp, self.path)
         return self.path
 
@@ -164,6 +164,22 @@ def _rmtree(path: Path) -> None:
     import shutil
 
     shutil.rmtree(path)
+
+
+def _remove_old_log(path: Path) -> None:
+    """Delete the log folder that a new one replaces, and nothing else: a file, a link or
+    a folder that is not an ofbench log (no ``meta.json`` of this format) is refused, so a
+    mistyped destination or a hostile log name never wipes a user's folder."""
+    try:
+        meta = json.loads((path / "meta.json").read_text())
+        ours = (not path.is_symlink() and path.is_dir() and isinstance(meta, dict)
+                and meta.get("format") == FORMAT_NAME)
+    except (OSError, ValueError):
+        ours = False
+    if not ours:
+        raise LogError(f"{path}: exists and is not an ofbench log folder; not replaced "
+                       "(remove it yourself or choose another destination)")
+    _rmtree(path)
 
 
 def _write_json(path: Path, obj: Any) -> None:

@@ -26,7 +26,8 @@ class UnsafeNameError(BenchError):
     """A name that cannot be used as one file or folder name (the message says why)."""
 
 
-def safe_component(name: object, what: str) -> str:
+def safe_component(name: object, what: str,
+                   error: type[BenchError] = UnsafeNameError) -> str:
     """``name`` unchanged if it is usable as a single path component, else raise.
 
     ``what`` says where the name came from (``"log name in suite.yaml"``) and starts the
@@ -36,14 +37,15 @@ def safe_component(name: object, what: str) -> str:
     :data:`MAX_NAME_CHARS` characters or :data:`MAX_NAME_BYTES` UTF-8 bytes.
 
     Raises:
-        UnsafeNameError: (a :class:`BenchError`) naming ``what`` and the reason.
+        UnsafeNameError: (a :class:`BenchError`; ``error`` instead, e.g. ``LogError`` or
+            ``DatasetError`` where the caller's own type is expected) naming ``what``
+            and the reason.
     """
     if not isinstance(name, str):
-        raise UnsafeNameError(f"{what}: must be a string, got {type(name).__name__} "
-                              f"{_show(name)}")
+        raise error(f"{what}: must be a string, got {type(name).__name__} {_show(name)}")
     reason = _problem(name)
     if reason is not None:
-        raise UnsafeNameError(f"{what}: {_show(name)} cannot name a file or folder ({reason})")
+        raise error(f"{what}: {_show(name)} cannot name a file or folder ({reason})")
     return name
 
 
@@ -52,14 +54,15 @@ def is_safe_component(name: object) -> bool:
     return isinstance(name, str) and _problem(name) is None
 
 
-def safe_child(parent: str | os.PathLike, name: object, what: str) -> Path:
+def safe_child(parent: str | os.PathLike, name: object, what: str,
+               error: type[BenchError] = UnsafeNameError) -> Path:
     """``parent / name`` after :func:`safe_component`, confirmed (symbolic links resolved)
     to lie strictly inside ``parent``: the path to build before writing or deleting."""
-    child = Path(parent) / safe_component(name, what)
+    child = Path(parent) / safe_component(name, what, error)
     root = Path(parent).resolve()
     real = child.resolve()
     if real == root or root not in real.parents:
-        raise UnsafeNameError(f"{what}: {_show(name)} resolves to {real}, outside {root}")
+        raise error(f"{what}: {_show(name)} resolves to {real}, outside {root}")
     return child
 
 

@@ -29,6 +29,7 @@ import yaml
 
 from bench.config import load_yaml
 from bench.errors import DatasetError
+from bench.names import safe_child, safe_component
 
 MANIFEST_DIR = Path(__file__).resolve().parents[1] / "datasets" / "suites"
 #: Files of a log folder besides meta.json (a folder with them but no meta.json is a
@@ -153,6 +154,8 @@ def expand_manifest(data: dict[str, Any], suite: str) -> list[dict[str, Any]]:
                                    template)
             except (KeyError, TypeError) as exc:
                 raise DatasetError(f"suite {suite}: name template needs {exc}") from exc
+        # the name becomes the log's folder in the cache: one plain file name only
+        safe_component(d["name"], f"suite {suite}: log name", DatasetError)
         # Stable per-log seed from suite and name (reordering a manifest changes nothing).
         d.setdefault("seed", int(hashlib.sha256(f"{suite}/{d['name']}".encode()).hexdigest()[:8],
                                  16) % (2**31))
@@ -262,6 +265,8 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True,
     folder = suite_folder(name)
     out: list[Path] = []
     with _lock(folder, verbose=progress):
+        for s in specs:  # inside the suite's cache folder, links resolved, or nothing runs
+            safe_child(folder, s.name, f"suite {name}: log name", DatasetError)
         todo = [s for s in specs if force or _cached_key(folder / s.name) != s.key()]
         if generate_many is not None:
             generate_many([(s, folder / s.name) for s in todo])

@@ -32,6 +32,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from bench.errors import BenchError, LogError
     from bench.logio import open_log
+    from bench.names import safe_component
     from bench.results import ResultStore
     from bench.trajectory import Trajectory
     from bench.trajio import write_euroc, write_tum
@@ -45,22 +46,29 @@ def run(args) -> int:
     if not results:
         raise BenchError(f"{args.run_dir}: no ok results to export"
                          + (f" for {', '.join(sorted(wanted))}" if wanted else ""))
+    ext = SUFFIX[args.format]
+    multi_trial = len({r.get("trial", 0) for r in results}) > 1
+    names = {}  # key -> (log name, file name): every name checked before anything is written
+    for r in results:
+        where = f"{store.result_path(r.get('key'))}"
+        log_name = safe_component(r["log"]["name"], f"{where}: log name")
+        method = safe_component(r["method"]["name"], f"{where}: method name")
+        trial = f".trial{r.get('trial', 0)}" if multi_trial else ""
+        names[r["key"]] = log_name, safe_component(f"{log_name}.{method}{trial}{ext}",
+                                                   f"{where}: export file name")
     out = args.out or args.run_dir / f"export-{args.format}"
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise BenchError(f"{out}: cannot create the export folder ({exc.strerror})") from exc
     write = write_tum if args.format == "tum" else write_euroc
-    ext = SUFFIX[args.format]
-    multi_trial = len({r.get("trial", 0) for r in results}) > 1
     n, logs = 0, {}
     for r in sorted(results, key=lambda r: (r["log"]["name"], r["method"]["name"], r["trial"])):
         s = store.load_series(r["key"])
         traj = Trajectory(s["t_ns"], s["est_p_world_m"], s["est_q_world_body"],
                           s["est_v_world_mps"])
-        log_name, method = r["log"]["name"], r["method"]["name"]
-        trial = f".trial{r['trial']}" if multi_trial else ""
-        write(out / f"{log_name}.{method}{trial}{ext}", traj)
+        log_name, file_name = names[r["key"]]
+        write(out / file_name, traj)
         n += 1
         logs.setdefault(log_name, r["log"].get("path"))
     for log_name, path in logs.items():
