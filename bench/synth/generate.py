@@ -48,6 +48,12 @@ class FlightSpec:
         sensor_noise: IMU, range and mocap noise on (camera noise is ``camera.noise``).
         flicker_depth: relative light modulation at 100 Hz when ``flicker`` is on.
         imu_bias_init_sigma: turn-on bias 1-sigma (gyro rad/s, accel m/s^2).
+        imu: the IMU spec of the ``datasheet`` profile (white noise and bias walk).
+        imu_profile: ``"datasheet"`` (``imu``'s noise only) or ``"in_flight"`` (the fitted
+            flying IMU of :mod:`bench.synth.imu_model`, whose stated spec replaces ``imu``
+            in calib.json).
+        imu_time_offset_s: IMU clock lag behind the camera (None: the profile's; the
+            datasheet profile has none).
     """
 
     name: str
@@ -63,9 +69,15 @@ class FlightSpec:
     imu: ImuSpec = field(default_factory=ImuSpec)
     range: RangeSpec = field(default_factory=RangeSpec)
     mocap_rate_hz: float = 120.0
+    imu_profile: str = "datasheet"
+    imu_time_offset_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
+        if d["imu_profile"] == "datasheet":  # logs from before the profiles keep their keys
+            d.pop("imu_profile")
+        if d["imu_time_offset_s"] is None:
+            d.pop("imu_time_offset_s")
         d["motion"] = {"type": type(self.motion).__name__, **self.motion.to_dict()}
         d["phenomena"] = list(self.phenomena)
         d["imu_bias_init_sigma"] = list(self.imu_bias_init_sigma)
@@ -86,6 +98,11 @@ def _check(spec: FlightSpec) -> None:
     if spec.lighting not in LIGHT_EPS:
         raise DatasetError(f"lighting must be one of {', '.join(LIGHT_EPS)}, "
                            f"got '{spec.lighting}'")
+    from bench.synth.imu_model import PROFILES
+
+    if spec.imu_profile not in PROFILES:
+        raise DatasetError(f"imu_profile must be one of {', '.join(PROFILES)}, "
+                           f"got '{spec.imu_profile}'")
     bad = set(spec.phenomena) - set(PHENOMENA)
     if bad:
         raise DatasetError(f"unknown phenomena {sorted(bad)} (known: {', '.join(PHENOMENA)})")
@@ -206,8 +223,8 @@ def spec_from_meta(meta: dict[str, Any]) -> FlightSpec:
     if kind == "ReplayParams":
         from bench.synth.replay import ReplayParams
 
-        motion_d.pop("file_sha256", None)
-        motion_d.pop("fit", None)
+        for key in ("file_sha256", "imu_sha256", "fit"):
+            motion_d.pop(key, None)
         motion = ReplayParams(**motion_d)
     else:
         motion = MotionParams(**motion_d)
@@ -240,6 +257,44 @@ def backfill_truth(path: str | Path) -> bool:
     scene, _ = _scene(spec, motion, rng_ph)
     write_truth(path / TRUTH_FILE, flight_truth(spec, motion, scene, log.frame_t_ns))
     return True
+
+
+def _imu(spec: FlightSpec, motion, duration: float, rng: np.random.Generator):
+    """``(t_s, values (N, 6), biases, stated ImuSpec, meta)`` of the flight's IMU: the
+    replay's recorded samples, the in-flight model, or the datasheet noise."""
+    recorded = getattr(motion, "recorded_imu", lambda: None)()
+    profile = None
+    if spec.imu_profile != "datasheet":
+        from bench.synth.imu_model import load_profile
+
+        profile = load_profile(spec.imu_profile)
+    stated = profile.stated if profile is not None else spec.imu
+    meta: dict[str, Any] = {"profile": spec.imu_profile}
+    if recorded is not None:
+        t, vals = recorded
+        rate = float(np.round(1.0 / np.median(np.diff(t)), 3))
+        meta.update({"source": "recorded", "file": Path(motion.params.imu).name,
+                     "R_body_imu": np.asarray(motion.R_body_imu).round(9).tolist()})
+        return t, vals, {}, replace(stated, rate_hz=rate), meta
+    if profile is None or not spec.sensor_noise:
+        t = np.arange(0.0, duration, 1.0 / stated.rate_hz)
+        tt = t - (spec.imu_time_offset_s or 0.0)
+        a = motion.kinematics(tt)[2]
+        vals, biases = imu_samples(t, motion.rotation(tt), a, motion.body_rates(tt), stated,
+                                   rng, noise=spec.sensor_noise,
+                                   bias_init_sigma=spec.imu_bias_init_sigma)
+        if spec.imu_time_offset_s:
+            meta["time_offset_s"] = spec.imu_time_offset_s
+        return t, vals, biases, stated, meta if len(meta) > 1 else {}
+    from bench.synth.imu_model import in_flight_imu
+
+    t, vals, truth = in_flight_imu(duration, motion, profile, rng,
+                                   bias_init_sigma=spec.imu_bias_init_sigma,
+                                   time_offset_s=spec.imu_time_offset_s)
+    biases = {k: truth.pop(k) for k in ("gyro_bias_init_radps", "accel_bias_init_mps2")}
+    meta.update(truth)
+    meta["fitted_in_flight_sigma"] = profile.fit.get("synthetic_spread", {})
+    return t, vals, biases, stated, meta
 
 
 def generate_log(spec: FlightSpec, path: str | Path, *,
@@ -277,7 +332,8 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
         R_wb = motion.rotation(t_s).as_matrix()
         return R_wb @ R_bc, p
 
-    calib = LogCalib(camera=cam.calib(), imu=spec.imu, range=spec.range,
+    imu_t, imu, biases, imu_spec, imu_meta = _imu(spec, motion, duration, rng_imu)
+    calib = LogCalib(camera=cam.calib(), imu=imu_spec, range=spec.range,
                      mocap=MocapSpec(rate_hz=spec.mocap_rate_hz))
     meta = {
         "name": spec.name,
@@ -287,7 +343,7 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
         "lighting": spec.lighting,
         "scene": spec.scene,
         "split": split_of(spec.scene),
-        "rates_hz": {"camera": cam.rate_hz, "imu": spec.imu.rate_hz,
+        "rates_hz": {"camera": cam.rate_hz, "imu": imu_spec.rate_hz,
                      "range": spec.range.rate_hz, "mocap": spec.mocap_rate_hz},
         "resolution": [cam.width, cam.height],
         "phenomena": list(spec.phenomena),
@@ -320,12 +376,6 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
             exposures.append((T, gain, n_sub))
             if progress is not None:
                 progress(k + 1, n_frames)
-        imu_t = np.arange(0.0, duration, 1.0 / spec.imu.rate_hz)
-        p, v, a = motion.kinematics(imu_t)
-        rot = motion.rotation(imu_t)
-        imu, biases = imu_samples(imu_t, rot, a, motion.body_rates(imu_t), spec.imu, rng_imu,
-                                  noise=spec.sensor_noise,
-                                  bias_init_sigma=spec.imu_bias_init_sigma)
         rng_t = np.arange(0.0, duration, 1.0 / spec.range.rate_hz)
         valid, r = range_samples(motion.kinematics(rng_t)[0], motion.rotation(rng_t),
                                  spec.range, rng_rng, noise=spec.sensor_noise,
@@ -344,6 +394,8 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
         writer.meta["provenance"] = {"generator": "bench.synth", "generator_version":
                                      GENERATOR_VERSION, "seed": spec.seed, "key": spec.key(),
                                      "parameters": spec.to_dict(), "imu_biases": biases}
+        if imu_meta:
+            writer.meta["imu_model"] = imu_meta
         return writer.close(imu=(_ns(T0_NS, imu_t), imu),
                             range_=(_ns(T0_NS, rng_t[valid]), r[valid]),
                             groundtruth=(_ns(T0_NS, mc_t), gt),

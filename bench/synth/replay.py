@@ -13,6 +13,15 @@ instead was tried: any guess of the future leaves an acceleration step at the jo
 Attitude follows the dynamics as for the commanded flights
 (thrust along ``a - g``); the yaw is taken from the recording's heading (or held), so a
 downward camera can be put on any mocap path whatever the recorded body frame was.
+
+With a recorded IMU (``imu: FILE``, EuRoC ``imu0.csv`` layout on the trajectory's clock)
+the flight keeps the recording's own attitude instead (a C2 rotation spline through the
+recorded quaternions: the IMU measured that body's rotation), and the log's IMU is the
+recorded samples taken into the log's body frame by ``R_body_imu``: ``"level"`` (default)
+is the rotation that levels the recording's mean attitude over the flown window (its
+mean up direction becomes body z, the heading kept from the IMU's most horizontal axis),
+so the thesis's downward camera and the range sensor (body -z) look down whatever the
+IMU's axes; or a 3x3 list. The recorded body is the IMU's frame (EuRoC: T_BS = I).
 """
 
 from __future__ import annotations
@@ -23,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import make_smoothing_spline
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, RotationSpline
 
 from bench.errors import DatasetError
 from bench.synth.motion import attitude_from_accel, body_rates
@@ -60,12 +69,27 @@ class ReplayParams:
     altitude_m: float | None = 1.0
     recentre: bool = True
     yaw: str = "file"
+    imu: str | None = None
+    R_body_imu: str | list | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        for key in ("imu", "R_body_imu"):  # absent unless used: older replays keep their keys
+            if d[key] is None:
+                d.pop(key)
         d["file_sha256"] = _sha256(Path(self.replay))  # the cache key follows the content
+        if self.imu is not None:
+            d["imu_sha256"] = _sha256(Path(self.imu))
         d["fit"] = f"padded {FIT_PAD_S} s"  # replays before the end-effect fix had none
         return d
+
+
+def _proper_rotation(value) -> np.ndarray:
+    R = np.asarray(value, dtype=float)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
+            or np.linalg.det(R) < 0:
+        raise DatasetError("replay R_body_imu must be 'level' or a 3x3 proper rotation")
+    return R
 
 
 def _sha256(path: Path) -> str:
@@ -77,7 +101,41 @@ def _sha256(path: Path) -> str:
 
 def read_trajectory(path: str | Path, fmt: str = "auto") -> tuple[np.ndarray, np.ndarray,
                                                                    np.ndarray]:
-    """``(t_s (N,), p_m (N, 3), q_xyzw (N, 4))`` from a TUM or EuRoC file."""
+    """``(t_s (N,), p_m (N, 3), q_xyzw (N, 4))`` from a TUM or EuRoC file (t from 0)."""
+    t, p, q = _read_trajectory_abs(path, fmt)
+    return t - t[0], p, q
+
+
+def read_imu(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(t_s (N,), values (N, 6))`` gyro (rad/s) then accel (m/s^2) from an EuRoC
+    ``imu0.csv`` (``t_ns, w_x, w_y, w_z, a_x, a_y, a_z``), times on the file's clock."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: recorded IMU file not found")
+    try:
+        data = np.loadtxt(path, comments="#", delimiter=",", ndmin=2, dtype=np.float64)
+    except ValueError as exc:
+        raise DatasetError(f"{path}: not an EuRoC IMU CSV ({exc})") from exc
+    if data.shape[1] < 7 or len(data) < 10:
+        raise DatasetError(f"{path}: need >= 10 rows of t_ns, w_xyz, a_xyz (EuRoC imu0.csv)")
+    if not np.all(np.isfinite(data[:, :7])) or np.any(np.diff(data[:, 0]) <= 0):
+        raise DatasetError(f"{path}: NaN values or timestamps not strictly increasing")
+    return data[:, 0] * 1e-9, data[:, 1:7]
+
+
+def level_R_body_imu(R_world_imu: np.ndarray) -> np.ndarray:
+    """``R_body_imu`` that levels the mean attitude: body z = the mean up direction in the
+    IMU frame, body x = the IMU axis most horizontal on average, projected."""
+    up = R_world_imu[:, 2, :].mean(0)  # world z in IMU axes, averaged
+    z = up / np.linalg.norm(up)
+    axis = int(np.argmin(np.abs(z)))
+    x = np.eye(3)[axis] - z * z[axis]
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])  # rows: body axes in IMU coordinates
+
+
+def _read_trajectory_abs(path: str | Path, fmt: str) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: replay file not found")
@@ -103,7 +161,7 @@ def read_trajectory(path: str | Path, fmt: str = "auto") -> tuple[np.ndarray, np
         raise DatasetError(f"{path}: timestamps are not strictly increasing")
     if not np.all(np.isfinite(data[:, :8])):
         raise DatasetError(f"{path}: NaN or infinite values")
-    return t - t[0], p, q
+    return t, p, q
 
 
 class ReplayMotion:
@@ -114,7 +172,9 @@ class ReplayMotion:
     def __init__(self, params: ReplayParams) -> None:
         if params.yaw not in ("file", "hold"):
             raise DatasetError(f"replay yaw must be 'file' or 'hold', got '{params.yaw}'")
-        t, p, q = read_trajectory(params.replay, params.format)
+        t, p, q = _read_trajectory_abs(params.replay, params.format)
+        t_file0 = float(t[0])
+        t = t - t_file0
         # Flown window [w0, w1], at least FIT_PAD_S inside the recording at both ends.
         w1 = t[-1] if params.duration_s is None else params.start_s + params.duration_s
         w0, w1 = max(params.start_s, t[0] + FIT_PAD_S), min(w1, t[-1] - FIT_PAD_S)
@@ -144,6 +204,24 @@ class ReplayMotion:
         self._vel = [s.derivative(1) for s in self._pos]
         self._acc = [s.derivative(2) for s in self._pos]
         self._yaw = make_smoothing_spline(t, yp[:, 3]) if params.yaw == "file" else None
+        self._att = None
+        self.R_body_imu = None
+        self._imu = None
+        if params.imu is not None:
+            q_fit = Rotation.from_quat(q[fit])
+            self.R_body_imu = (level_R_body_imu(q_fit[inside].as_matrix())
+                               if params.R_body_imu in (None, "level")
+                               else _proper_rotation(params.R_body_imu))
+            self._att = RotationSpline(t, q_fit)
+            self._R_imu_body = Rotation.from_matrix(self.R_body_imu.T)
+            t_imu, vals = read_imu(params.imu)
+            t_imu = t_imu - t_file0 - w0  # the flight's clock (0 = window start)
+            keep = (t_imu >= 0) & (t_imu < self.duration_s)
+            if keep.sum() < 10:
+                raise DatasetError(f"{params.imu}: fewer than 10 IMU samples in the flown "
+                                   "window (not on the trajectory's clock?)")
+            R = self.R_body_imu
+            self._imu = (t_imu[keep], np.hstack([vals[keep, :3] @ R.T, vals[keep, 3:] @ R.T]))
         _, v, _ = self.kinematics(t[inside])
         self.speed_mps = float(np.round(np.mean(np.linalg.norm(v[:, :2], axis=1)), 3))
 
@@ -159,7 +237,14 @@ class ReplayMotion:
 
     def rotation(self, t_s: np.ndarray) -> Rotation:
         t = np.asarray(t_s, dtype=float)
+        if self._att is not None:  # the recorded body's attitude, into the log's body frame
+            return self._att(t) * self._R_imu_body
         return attitude_from_accel(self.kinematics(t)[2], self.yaw(t))
+
+    def recorded_imu(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(t_s (N,), values (N, 6))`` the recorded IMU in the log's body frame (gyro,
+        accel), on the flight's clock; None without ``imu``."""
+        return self._imu
 
     def body_rates(self, t_s: np.ndarray) -> np.ndarray:
         return body_rates(self.rotation, t_s)
