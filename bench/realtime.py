@@ -154,8 +154,9 @@ def run_realtime(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides:
                 raise LogError(f"{log_path}: {n} frames do not fit the replay buffer; "
                                "use --max-frames")
             images = [log.read_image(i) for i in range(n)]
-        except (LogError, OSError) as exc:
-            summary.failed.append(f"{log_path.name}: {exc}")
+        except Exception as exc:  # any failure is this log's own: the others go on
+            summary.failed.append(f"{log_path.name}: {exc}" if isinstance(exc, LogError | OSError)
+                                  else f"{log_path}: cannot be opened ({_describe(exc, 'open')})")
             continue
         rate = rate_hz or float(log.meta.get("rates_hz", {}).get("camera") or
                                 1e9 / np.median(np.diff(log.frame_t_ns)))
