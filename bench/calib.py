@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -12,10 +12,59 @@ from bench.frames import R_BODY_CAMERA_THESIS, R_WORLD_MOCAP_YUP
 
 
 def _mat(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise LogError(f"calib.json: {what} must be a finite array of shape {shape}") from None
     if arr.shape != shape or not np.all(np.isfinite(arr)):
         raise LogError(f"calib.json: {what} must be a finite array of shape {shape}")
     return arr
+
+
+#: Distortion vector lengths OpenCV accepts (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]).
+DISTORTION_SIZES = (4, 5, 8, 12, 14)
+
+
+def _kind(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "text", bool: "a boolean",
+            type(None): "null"}.get(type(value), "a number")
+
+
+def _number(value: Any, what: str, *, positive: bool = False, integer: bool = False) -> float:
+    """A finite number from calib.json (bool and text refused), or a LogError naming it."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    x = float(value) if ok else float("nan")
+    if integer and ok and x != int(x):
+        ok = False
+    if not ok or not np.isfinite(x) or (positive and x <= 0):
+        need = ("a positive integer" if integer else
+                "a positive finite number" if positive else "a finite number")
+        shown = value.item() if isinstance(value, np.generic) else value
+        raise LogError(f"calib.json: {what} must be {need}, got {shown!r}")
+    return int(x) if integer else x
+
+
+def _section(cls: type, d: Any, section: str) -> dict[str, Any]:
+    """``d`` checked as calib.json's ``section``: an object of known fields, numbers finite
+    (rates and noise figures positive), so a bad value fails here, not mid-run."""
+    if not isinstance(d, dict):
+        raise LogError(f"calib.json: {section} must be an object, got {_kind(d)}")
+    known = {f.name: f for f in fields(cls)}
+    bad = sorted(set(d) - set(known))
+    if bad:
+        raise LogError(f"calib.json: unknown field {section}.{bad[0]} ({section} has: "
+                       f"{', '.join(known)})")
+    out = dict(d)
+    for name, value in d.items():
+        if isinstance(known[name].default, float) and not isinstance(known[name].default, bool):
+            positive = name.endswith(("_density", "_walk", "rate_hz")) or (
+                section, name) == ("range", "sigma_m")
+            out[name] = _number(value, f"{section}.{name}", positive=positive)
+            if name.startswith("sigma") and out[name] < 0:
+                raise LogError(f"calib.json: {section}.{name} must be >= 0, got {value!r}")
+        elif isinstance(known[name].default, str) and not isinstance(value, str):
+            raise LogError(f"calib.json: {section}.{name} must be text, got {value!r}")
+    return out
 
 
 def _rotation(value: Any, what: str) -> np.ndarray:
@@ -87,25 +136,34 @@ class CameraCalib:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CameraCalib:
-        try:
-            cam = cls(
-                width=int(d["width"]),
-                height=int(d["height"]),
-                fx=float(d["fx"]),
-                fy=float(d["fy"]),
-                cx=float(d["cx"]),
-                cy=float(d["cy"]),
-                distortion=tuple(float(x) for x in d.get("distortion", [0.0] * 5)),
-                R_body_camera=_rotation(d.get("R_body_camera", R_BODY_CAMERA_THESIS),
-                                        "camera.R_body_camera"),
-                t_body_camera_m=_mat(d.get("t_body_camera_m", [0, 0, 0]), (3,),
-                                     "camera.t_body_camera_m"),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise LogError(f"calib.json: camera entry is incomplete or malformed ({exc})") from exc
-        if cam.width <= 0 or cam.height <= 0 or cam.fx <= 0 or cam.fy <= 0:
-            raise LogError("calib.json: camera width, height, fx, fy must be positive")
-        return cam
+        if not isinstance(d, dict):
+            raise LogError(f"calib.json: camera must be an object, got {_kind(d)}")
+        for key in ("width", "height", "fx", "fy", "cx", "cy"):
+            if key not in d:
+                raise LogError(f"calib.json: camera.{key} is missing")
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise LogError(f"calib.json: unknown field camera.{bad[0]} (camera has: "
+                           f"{', '.join(sorted(known))})")
+        dist = d.get("distortion", [0.0] * 5)
+        if not isinstance(dist, (list, tuple)) or len(dist) not in DISTORTION_SIZES:
+            n = len(dist) if isinstance(dist, (list, tuple)) else _kind(dist)
+            raise LogError(f"calib.json: camera.distortion must hold 5 numbers (k1 k2 p1 p2 "
+                           f"k3; OpenCV also takes 4, 8, 12 or 14), got {n}")
+        return cls(
+            width=_number(d["width"], "camera.width", positive=True, integer=True),
+            height=_number(d["height"], "camera.height", positive=True, integer=True),
+            fx=_number(d["fx"], "camera.fx", positive=True),
+            fy=_number(d["fy"], "camera.fy", positive=True),
+            cx=_number(d["cx"], "camera.cx"),
+            cy=_number(d["cy"], "camera.cy"),
+            distortion=tuple(_number(x, f"camera.distortion[{i}]") for i, x in enumerate(dist)),
+            R_body_camera=_rotation(d.get("R_body_camera", R_BODY_CAMERA_THESIS),
+                                    "camera.R_body_camera"),
+            t_body_camera_m=_mat(d.get("t_body_camera_m", [0, 0, 0]), (3,),
+                                 "camera.t_body_camera_m"),
+        )
 
 
 @dataclass(frozen=True)
@@ -164,15 +222,21 @@ class LogCalib:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LogCalib:
+        if not isinstance(d, dict):
+            raise LogError(f"calib.json: must be a JSON object, got {_kind(d)}")
         if "camera" not in d:
             raise LogError("calib.json: missing 'camera' entry")
+        bad = sorted(set(d) - {"camera", "imu", "range", "mocap"})
+        if bad:
+            raise LogError(f"calib.json: unknown section '{bad[0]}' (known: camera, imu, "
+                           "range, mocap)")
         try:
-            imu = ImuSpec(**d.get("imu", {}))
-            rng = dict(d.get("range", {}))
+            imu = ImuSpec(**_section(ImuSpec, d.get("imu", {}), "imu"))
+            rng = _section(RangeSpec, d.get("range", {}), "range")
             if "axis_body" in rng:
-                rng["axis_body"] = tuple(float(x) for x in rng["axis_body"])
+                rng["axis_body"] = tuple(_mat(rng["axis_body"], (3,), "range.axis_body"))
             rangespec = RangeSpec(**rng)
-            mc = dict(d.get("mocap", {}))
+            mc = _section(MocapSpec, d.get("mocap", {}), "mocap")
             if "R_world_mocap" in mc:
                 mc["R_world_mocap"] = _rotation(mc["R_world_mocap"], "mocap.R_world_mocap")
             if "t_world_mocap_m" in mc:

@@ -31,7 +31,13 @@ import numpy as np
 
 from bench.calib import CameraCalib
 from bench.errors import BenchError, ParameterError, PluginError
-from bench.estimator import Frame, ImuBatch, Measurement, VelocityEstimator
+from bench.estimator import (
+    Frame,
+    ImuBatch,
+    Measurement,
+    VelocityEstimator,
+    measurement_problem,
+)
 from bench.registry import MethodInfo, check_estimator_class, resolve
 
 #: The per-frame image shift of the synthetic logs (content moves by this many px).
@@ -242,16 +248,10 @@ def check_shapes_units(ctx: _Context) -> str:
             n = getattr(m, attr)
             if not isinstance(n, int | np.integer) or n < 0:
                 return f"frame {k}: {attr} must be an int >= 0, got {n!r}"
-        for attr in ("disp_px", "v_camera_mps", "sigma_px"):
-            v = getattr(m, attr)
-            if v is not None and np.shape(v) != (2,):
-                return f"frame {k}: {attr} must have shape (2,), got {np.shape(v)}"
-        pts, flow = m.points_px, m.flow_px
-        for attr, v in (("points_px", pts), ("flow_px", flow)):
-            if v is not None and (np.ndim(v) != 2 or np.shape(v)[1] != 2):
-                return f"frame {k}: {attr} must have shape (N, 2), got {np.shape(v)}"
-        if pts is not None and flow is not None and len(pts) != len(flow):
-            return f"frame {k}: {len(pts)} points_px but {len(flow)} flow_px"
+        bad = measurement_problem(m)  # the same contract `bench run` checks per frame
+        if bad is not None:
+            return f"frame {k}: {bad}"
+        pts = m.points_px
         if m.scores is not None and pts is not None and len(m.scores) != len(pts):
             return f"frame {k}: {len(m.scores)} scores for {len(pts)} points"
         if m.cov_disp_px2 is not None:

@@ -118,6 +118,35 @@ class Measurement:
         return cls(t_ns=t_ns, valid=False, **counts)
 
 
+def _show(v: Any) -> str:
+    a = np.asarray(v, dtype=float).ravel()
+    return str([round(float(x), 4) for x in a[:4]]) if a.size <= 4 else f"{a.size} values"
+
+
+def measurement_problem(m: Measurement) -> str | None:
+    """What breaks the :class:`Measurement` contract in ``m`` (a field and why), or None.
+
+    Shapes always; finiteness of ``disp_px`` / ``v_camera_mps`` when ``valid`` (a NaN the
+    back-end would drop in silence, leaving IMU-only dead reckoning that looks like a result).
+    """
+    for attr in ("disp_px", "v_camera_mps", "sigma_px"):
+        v = getattr(m, attr)
+        if v is not None and np.shape(v) != (2,):
+            return f"{attr} must have shape (2,), got {np.shape(v)}"
+    pts, flow = m.points_px, m.flow_px
+    for attr, v in (("points_px", pts), ("flow_px", flow)):
+        if v is not None and (np.ndim(v) != 2 or np.shape(v)[1] != 2):
+            return f"{attr} must have shape (N, 2), got {np.shape(v)}"
+    if pts is not None and flow is not None and len(pts) != len(flow):
+        return f"{len(pts)} points_px but {len(flow)} flow_px"
+    if m.valid:
+        for attr in ("disp_px", "v_camera_mps"):
+            v = getattr(m, attr)
+            if v is not None and not np.all(np.isfinite(np.asarray(v, dtype=float))):
+                return f"{attr} = {_show(v)} in a valid measurement (must be finite)"
+    return None
+
+
 def check_image(image: np.ndarray, shape: tuple[int, int] | None, *, owner: str,
                 index: int) -> None:
     """Raise :class:`BenchError` unless ``image`` is ``(H, W)`` uint8 (and of ``shape``)."""

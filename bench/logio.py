@@ -23,6 +23,7 @@ frames are decoded one at a time while streaming.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import struct
@@ -39,6 +40,7 @@ from bench.calib import LogCalib
 from bench.errors import LogError
 from bench.estimator import Frame, ImuBatch
 from bench.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from bench.names import UnsafeNameError, safe_component
 from bench.trajectory import Trajectory
 
 FORMAT_NAME = "ofbench-log"
@@ -58,6 +60,26 @@ _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 _PNG_COLOUR = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
 #: A velocity needs a pair of frames.
 MIN_FRAMES = 2
+#: Beyond any IMU's range (consumer and tactical parts read up to ~70 rad/s and ~2000
+#: m/s^2): a value past these is a unit or parsing error, not motion.
+MAX_GYRO_RADPS = 1.0e3
+MAX_ACCEL_MPS2 = 1.0e4
+#: The IMU must reach this close to the first and last frame (the larger of the two):
+#: an IMU that stops early leaves the filter to coast on nothing, silently.
+IMU_COVER_S = 0.1
+IMU_COVER_FRAMES = 2
+_INT64 = np.iinfo(np.int64)
+
+
+def _int64(text: str, what: str) -> int:
+    """An int64 timestamp from its text, or a LogError (epoch ns fit; 1e20 does not)."""
+    try:
+        t = int(text)
+    except ValueError:
+        raise LogError(f"{what}: timestamp {text!r} is not an integer (ns)") from None
+    if not _INT64.min <= t <= _INT64.max:
+        raise LogError(f"{what}: timestamp {text} does not fit in int64 ns")
+    return t
 
 
 # --------------------------------------------------------------------------- writing
@@ -218,6 +240,20 @@ def _read_numeric(path: Path, columns: tuple[str, ...], *, optional: tuple[str, 
         raise LogError(f"{path}: header {','.join(header)!r} != {','.join(columns)!r}")
     import pandas as pd
 
+    # Timestamps first, as text: a bad one is named as such, not as a "non-numeric value".
+    try:
+        t_col = pd.read_csv(path, usecols=[0], dtype=str).iloc[:, 0].str.strip()
+    except pd.errors.EmptyDataError:
+        t_col = pd.Series([], dtype=str)
+    except (ValueError, pd.errors.ParserError) as exc:  # e.g. a stray field separator
+        raise LogError(f"{path}: malformed row ({str(exc).splitlines()[0]})") from exc
+    if t_col.isna().any() or not t_col.str.fullmatch(r"-?\d+").all():
+        row = int(np.argmax(~t_col.fillna("x").str.fullmatch(r"-?\d+")))
+        raise LogError(f"{path}: timestamp {t_col.iloc[row]!r} in data row {row + 1} is not an "
+                       "integer (ns)")
+    t_ns = np.array([_int64(t, f"{path}: data row {i + 1}") for i, t in enumerate(t_col)]
+                    if t_col.str.len().max() >= 19 else t_col.astype(np.int64).to_numpy(),
+                    dtype=np.int64)
     try:
         df = pd.read_csv(path, dtype=float, skipinitialspace=True)
     except pd.errors.EmptyDataError:
@@ -231,19 +267,17 @@ def _read_numeric(path: Path, columns: tuple[str, ...], *, optional: tuple[str, 
         raise LogError(f"{path}: no data rows")
     if df.shape[1] != len(header):
         raise LogError(f"{path}: rows have {df.shape[1]} fields, header has {len(header)}")
-    # Timestamps re-read as integers: float64 cannot hold epoch nanoseconds exactly.
-    try:
-        t_col = pd.read_csv(path, usecols=[0], dtype=str).iloc[:, 0].str.strip()
-    except (ValueError, pd.errors.ParserError) as exc:  # e.g. a stray field separator
-        raise LogError(f"{path}: malformed row ({str(exc).splitlines()[0]})") from exc
-    if t_col.isna().any() or not t_col.str.fullmatch(r"-?\d+").all():
-        row = int(np.argmax(~t_col.fillna("x").str.fullmatch(r"-?\d+")))
-        raise LogError(f"{path}: timestamp in data row {row + 1} is not an integer (ns)")
-    t_ns = t_col.astype(np.int64).to_numpy()
     values = df.to_numpy()[:, 1:]
     bad = ~np.isfinite(values)
     if bad.any():
         row = int(np.argwhere(bad)[0, 0])
+        # pandas reads a missing trailing field as NaN: say which it is
+        with open(path) as f:
+            line = next(itertools.islice(f, row + 1, None), "")
+        n = len(line.strip().split(","))
+        if n != len(header):
+            raise LogError(f"{path}: malformed row: data row {row + 1} has {n} fields, the "
+                           f"header has {len(header)}")
         raise LogError(f"{path}: NaN or infinite value in data row {row + 1}")
     _check_monotonic(path, t_ns)
     return t_ns, values, header
@@ -298,28 +332,85 @@ class FlightLog:
         if not self.path.is_dir():
             raise LogError(f"{self.path}: no such log folder")
         self.meta = self._read_json("meta.json")
+        meta_p = self.path / "meta.json"
         if self.meta.get("format") != FORMAT_NAME:
-            raise LogError(f"{self.path / 'meta.json'}: not an {FORMAT_NAME} log")
-        if int(self.meta.get("format_version", -1)) > FORMAT_VERSION:
-            raise LogError(f"{self.path / 'meta.json'}: format_version "
-                           f"{self.meta.get('format_version')} is newer than {FORMAT_VERSION}")
-        self.calib = LogCalib.from_dict(self._read_json("calib.json"))
+            raise LogError(f"{meta_p}: not an {FORMAT_NAME} log")
+        version = self.meta.get("format_version")
+        if version is None:  # never guessed: a log of another version would read wrongly
+            raise LogError(f"{meta_p}: no format_version (this reader reads "
+                           f"format_version {FORMAT_VERSION})")
+        if isinstance(version, int) and not isinstance(version, bool) and \
+                version > FORMAT_VERSION:
+            raise LogError(f"{meta_p}: format_version {version} is newer than "
+                           f"{FORMAT_VERSION}")
+        if type(version) is not int or version != FORMAT_VERSION:
+            raise LogError(f"{meta_p}: format_version must be the integer {FORMAT_VERSION}, "
+                           f"got {version!r}")
+        if "name" in self.meta:  # names become file names (reports, exports)
+            try:
+                safe_component(self.meta["name"], f"{meta_p}: name")
+            except UnsafeNameError as exc:
+                raise LogError(str(exc)) from None
+        calib_p = self.path / "calib.json"
+        try:
+            self.calib = LogCalib.from_dict(self._read_json("calib.json"))
+        except LogError as exc:  # calib.py says "calib.json: field ...": name the file
+            msg = str(exc)
+            raise LogError(f"{calib_p}:{msg.removeprefix('calib.json:')}" if
+                           msg.startswith("calib.json:") else msg) from None
         self._read_frames()
         t, v, _ = _read_numeric(self.path / "imu.csv", IMU_COLUMNS)
         self.imu = SensorSeries(t, v)
+        self._check_imu()
         t, v, _ = _read_numeric(self.path / "range.csv", RANGE_COLUMNS, allow_empty=True)
-        if len(t) == 0 and self.calib.range.model != "none":
-            # Without readings every camera update is dropped (no scale): IMU-only dead
-            # reckoning that would look like a result.
-            raise LogError(f"{self.path / 'range.csv'}: no range readings, but calib.json "
-                           f"declares a range sensor ({self.calib.range.model}); a log "
-                           "without one sets range.model to \"none\"")
+        self._check_range(t, v)
         self.range = SensorSeries(t, v)
         self.groundtruth = self._read_groundtruth()
 
     @property
     def name(self) -> str:
         return str(self.meta.get("name", self.path.name))
+
+    def _check_imu(self) -> None:
+        p = self.path / "imu.csv"
+        t, v = self.imu.t_ns, self.imu.values
+        for col, limit, unit in ((slice(0, 3), MAX_GYRO_RADPS, "rad/s"),
+                                 (slice(3, 6), MAX_ACCEL_MPS2, "m/s^2")):
+            over = np.abs(v[:, col]) > limit
+            if over.any():
+                row, c = (int(x) for x in np.argwhere(over)[0])
+                name = IMU_COLUMNS[1 + col.start + c]
+                raise LogError(f"{p}: {name} = {v[row, col.start + c]:g} in data row {row + 1} "
+                               f"is beyond any IMU's range (|value| <= {limit:g} {unit}); "
+                               "a unit or parsing error?")
+        ft = self.frame_t_ns
+        tol = max(IMU_COVER_S * 1e9, IMU_COVER_FRAMES * float(np.median(np.diff(ft))))
+        if t[0] > ft[0] + tol or t[-1] < ft[-1] - tol:
+            raise LogError(f"{p}: IMU samples end at {t[-1]} ns / start at {t[0]} ns but "
+                           f"frames span [{ft[0]}, {ft[-1]}] ns: the IMU must cover the "
+                           "camera's span (gyro derotation, the filter's prediction)")
+
+    def _check_range(self, t: np.ndarray, v: np.ndarray) -> None:
+        p = self.path / "range.csv"
+        model = self.calib.range.model
+        if len(t) == 0 and model != "none":
+            # Without readings every camera update is dropped (no scale): IMU-only dead
+            # reckoning that would look like a result.
+            raise LogError(f"{p}: no range readings, but calib.json declares a range sensor "
+                           f"({model}); a log without one sets range.model to \"none\"")
+        if len(t) and model == "none":
+            raise LogError(f"{p}: {len(t)} readings, but calib.json's range.model is "
+                           "\"none\" (name the sensor, or leave range.csv empty)")
+        if len(t) == 0:
+            return
+        r = v[:, 0]
+        if (r < 0).any():
+            row = int(np.argmax(r < 0))
+            raise LogError(f"{p}: range_m is negative in data row {row + 1} ({r[row]:g} m); "
+                           "a range is a distance (dropouts are absent rows)")
+        if (r == 0).all():
+            raise LogError(f"{p}: every reading is 0 m (a sensor that reports nothing; "
+                           "dropouts are absent rows)")
 
     def __len__(self) -> int:
         return int(self.frame_t_ns.shape[0])
@@ -329,9 +420,13 @@ class FlightLog:
         if not p.is_file():
             raise LogError(f"{p}: missing file")
         try:
-            return json.loads(p.read_text())
+            d = json.loads(p.read_text())
         except (OSError, ValueError) as exc:
             raise LogError(f"{p}: invalid JSON ({exc})") from exc
+        if not isinstance(d, dict):
+            kind = {list: "a list", str: "a string", type(None): "null"}.get(type(d), "a number")
+            raise LogError(f"{p}: must be a JSON object, got {kind}")
+        return d
 
     def _read_frames(self) -> None:
         p = self.path / "frames.csv"
@@ -348,8 +443,11 @@ class FlightLog:
             parts = line.strip().split(",")
             if len(parts) != 2 or not parts[0].lstrip("-").isdigit():
                 raise LogError(f"{p}: malformed line {i}: {line!r}")
-            t.append(int(parts[0]))
-            files.append(parts[1])
+            t.append(_int64(parts[0], f"{p}: line {i}"))
+            try:  # one file inside frames/, never a path out of the log
+                files.append(safe_component(parts[1], f"{p}: line {i}"))
+            except UnsafeNameError as exc:
+                raise LogError(str(exc)) from None
         if len(t) < MIN_FRAMES:
             raise LogError(f"{p}: the log has {len(t)} frame(s); a velocity needs at least "
                            f"{MIN_FRAMES}")
@@ -379,8 +477,11 @@ class FlightLog:
             )
         q = v[:, 3:7]
         norm = np.linalg.norm(q, axis=1)
-        if np.any(np.abs(norm - 1.0) > 1e-3):
-            raise LogError(f"{p}: quaternion not unit norm in row {int(np.argmax(norm)) + 1}")
+        off = np.abs(norm - 1.0) > 1e-3
+        if off.any():
+            row = int(np.argmax(off))
+            raise LogError(f"{p}: quaternion not unit norm in data row {row + 1} (|q| = "
+                           f"{norm[row]:.4g})")
         mc = self.calib.mocap
         R_wm = np.asarray(mc.R_world_mocap)
         p_world = v[:, :3] @ R_wm.T + np.asarray(mc.t_world_mocap_m)

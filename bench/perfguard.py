@@ -185,6 +185,9 @@ def load_run(path: str | Path) -> Run:
     if not isinstance(data, dict) or not isinstance(data.get("benchmarks"), list):
         raise PerfError(f"{path}: not a pytest-benchmark JSON (no 'benchmarks' list)")
     raw: list[tuple[str, dict[str, Any], dict[str, Any], str | None, str | None]] = []
+    if not data["benchmarks"]:  # nothing to compare must not pass as "no regression"
+        raise PerfError(f"{path}: holds no benchmarks (did the benchmark run select any? "
+                        "pytest benchmarks --benchmark-enable)")
     for i, b in enumerate(data["benchmarks"]):
         try:
             name = str(b.get("fullname") or b["name"])

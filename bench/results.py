@@ -17,7 +17,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import tempfile
+import zipfile
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,6 +30,23 @@ import numpy as np
 from bench import measurements_io
 from bench.errors import BenchError
 from bench.names import safe_component
+
+#: Fields every stored result has (what tables, reports and exports read).
+RESULT_FIELDS = ("key", "status", "log", "method")
+
+
+def result_problem(r: Any) -> str | None:
+    """Why ``r`` (a parsed ``results/*.json``) is not a usable result, or None."""
+    if not isinstance(r, dict):
+        kind = "list" if isinstance(r, list) else type(r).__name__
+        return f"not a result (a JSON {kind}, not an object)"
+    missing = [k for k in RESULT_FIELDS if k not in r]
+    if missing:
+        return f"not a complete result: lacks the field(s) {', '.join(missing)}"
+    bad = [k for k in ("log", "method") if not isinstance(r[k], dict) or "name" not in r[k]]
+    if bad:
+        return f"not a complete result: {', '.join(bad)} has no name"
+    return None
 
 
 def stable_hash(obj: Any, n: int = 16) -> str:
@@ -139,7 +158,12 @@ class ResultStore:
             raise BenchError(f"{self.run_dir}: cannot create the run directory "
                              f"({exc.strerror})") from exc
         path = self.run_dir / ".lock"
-        with open(path, "a+") as f:
+        try:
+            f = open(path, "a+")  # noqa: SIM115 - closed by the with below
+        except OSError as exc:  # a read-only folder: said before anything runs
+            raise BenchError(f"{self.run_dir}: cannot write to the run folder "
+                             f"({exc.strerror})") from exc
+        with f:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -236,17 +260,34 @@ class ResultStore:
         out = []
         for p in sorted(d.glob("*.json")):
             try:
-                out.append(json.loads(p.read_text()))
-            except ValueError:
+                r = json.loads(p.read_text())
+            except (OSError, ValueError) as exc:  # UnicodeDecodeError is a ValueError
+                self._skip(p, f"unreadable result (invalid JSON: {exc})")
                 continue
+            problem = result_problem(r)
+            if problem is not None:
+                self._skip(p, problem)
+                continue
+            out.append(r)
         return out
+
+    def _skip(self, path: Path, why: str) -> None:
+        """Say once per file that a stored result is left out (never silently)."""
+        seen = self.__dict__.setdefault("_skipped", set())
+        if path not in seen:
+            seen.add(path)
+            print(f"warning: {path}: {why}; skipped", file=sys.stderr)
 
     def load_series(self, key: str) -> dict[str, np.ndarray]:
         p = self.series_path(key)
         if not p.is_file():
             raise BenchError(f"{p}: no per-frame series for result {key}")
-        with np.load(p, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise BenchError(f"{p}: unreadable per-frame series ({type(exc).__name__}: "
+                             f"{exc}); re-run the result with `bench run ... --force`") from exc
 
     def write_table(self) -> Path:
         """Rebuild ``results.csv`` (and ``.parquet``) from every stored result."""

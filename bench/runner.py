@@ -22,7 +22,7 @@ import numpy as np
 
 from bench.config import Overrides
 from bench.errors import BenchError, LogError
-from bench.estimator import Measurement, VelocityEstimator
+from bench.estimator import Measurement, VelocityEstimator, measurement_problem
 from bench.logio import FlightLog, open_log
 from bench.measurements_io import MeasurementsError, PickledMeasurementsError, pickle_refusal
 from bench.names import safe_component
@@ -187,7 +187,23 @@ def check_overrides(overrides: Overrides, methods: Sequence[MethodInfo]) -> None
                              f"{', '.join(sorted(known - {'fusion'}))})")
     for m in methods:
         if m.available:
-            method_conf(m, overrides)
+            conf = method_conf(m, overrides)
+            if overrides.get(m.name):
+                _check_constructs(m, conf)
+
+
+def _check_constructs(info: MethodInfo, conf: Mapping[str, Any]) -> None:
+    """Construct a method with overridden parameters once, so a value its constructor
+    refuses (``fpc.crop=-5``) is a user mistake before anything runs, not a failed
+    result per log. Other construction failures (weights, sessions) stay per log."""
+    from bench.errors import ParameterError
+
+    try:
+        info.load()(conf)
+    except ParameterError:
+        raise
+    except Exception:  # noqa: BLE001 - recorded per log, where it happens again
+        pass
 
 
 @dataclass
@@ -610,6 +626,11 @@ def _time_frames(frames: Any, active: list[_Job], clock: Callable[[], int]) -> N
             if not isinstance(m, Measurement):
                 job.error = f"frame {frame.index}: process() returned {type(m).__name__}"
                 continue
+            bad = measurement_problem(m)
+            if bad is not None:  # the plug-in and the field, not a back-end error later
+                job.error = (f"frame {frame.index}: {job.info.target or job.info.name} broke "
+                             f"the Measurement contract: {bad}")
+                continue
             job.measurements.append(m)
             job.times_ns.append(t1 - t0)
 
@@ -717,6 +738,12 @@ def refuse(src_dir: Path, overrides: Overrides, opts: RunOptions, *,
     wanted = None if methods is None else set(methods)
     todo = [r for r in src.all() if r.get("status") == "ok" and r.get("mode") != "realtime"
             and (wanted is None or r["method"]["name"] in wanted)]
+    if wanted is not None:
+        have = sorted({r["method"]["name"] for r in src.all()})
+        unknown = sorted(wanted - set(have))
+        if unknown:
+            raise BenchError(f"{src_dir}: no results of method(s) {', '.join(unknown)} (it "
+                             f"has: {', '.join(have) or 'none'})")
     if not todo:
         raise BenchError(f"{src_dir}: no ok results to re-fuse")
     for r in todo:  # keys name files: a foreign result's must be one file name

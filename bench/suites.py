@@ -77,8 +77,11 @@ def _manifest_path(name: str) -> Path:
     found = _manifests()
     if name not in found:
         known = ", ".join(found) or "none"
-        raise DatasetError(f"unknown suite '{name}' (known: {known}; or give a manifest "
-                           "path or a log folder)")
+        env = os.environ.get("OFBENCH_SUITES")
+        where = (f"; OFBENCH_SUITES={env} is not a folder" if env and not Path(env).is_dir()
+                 else f"; OFBENCH_SUITES={env} replaces the built-in suites" if env else "")
+        raise DatasetError(f"unknown suite '{name}' (known: {known}{where}; or give a "
+                           "manifest path or a log folder)")
     return found[name]
 
 
@@ -250,6 +253,21 @@ def cached_key(folder: Path) -> str | None:
     return _cached_key(folder)
 
 
+def _precheck(name: str, specs: Sequence[Any]) -> None:
+    """The generator's own checks of each flight (scene, lighting, camera, motion), run
+    on every spec before the first is generated, naming the log."""
+    from bench.synth.generate import _check
+    from bench.synth.motion import Motion, MotionParams
+
+    for spec in specs:
+        try:
+            _check(spec)
+            if isinstance(spec.motion, MotionParams):
+                Motion(spec.motion)
+        except DatasetError as exc:
+            raise DatasetError(f"suite {suite_name(name)}, log {spec.name}: {exc}") from None
+
+
 def build_suite(name: str, *, force: bool = False, progress: bool = True,
                 generate_many: Callable[[Sequence[tuple[Any, Path]]], None] | None = None,
                 ) -> list[Path]:
@@ -268,6 +286,7 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True,
         for s in specs:  # inside the suite's cache folder, links resolved, or nothing runs
             safe_child(folder, s.name, f"suite {name}: log name", DatasetError)
         todo = [s for s in specs if force or _cached_key(folder / s.name) != s.key()]
+        _precheck(name, todo)  # a bad entry is one line before any log is generated
         if generate_many is not None:
             generate_many([(s, folder / s.name) for s in todo])
             return [folder / s.name for s in specs]

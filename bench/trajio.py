@@ -40,7 +40,11 @@ def _seconds_to_ns(text: str, where: str) -> int:
     if not _NUM.match(text):
         raise BenchError(f"{where}: timestamp {text!r} is not a number")
     if "e" in text.lower():
-        return int(round(float(text) * 1e9))
+        t_s = float(text)
+        if not np.isfinite(t_s) or abs(t_s) > 9.2e9:  # int64 ns hold +-292 years
+            raise BenchError(f"{where}: timestamp {text} is not finite or does not fit in "
+                             "int64 ns")
+        return int(round(t_s * 1e9))
     whole, _, frac = text.partition(".")
     sign = -1 if whole.startswith("-") else 1
     frac = (frac + "000000000")[:9]

@@ -93,7 +93,7 @@ def test_ros_camera_info_yaml(tmp_path):
      r"only pinhole/radtan is supported"),
     ("cam0:\n  intrinsics: [1, 1]\n  resolution: [1, 1]\n", r"cam0.intrinsics / resolution"),
     ("cam0:\n  intrinsics: [0, 1, 1, 1]\n  resolution: [10, 10]\n",
-     r"width, height, fx, fy must be positive"),
+     r"camera.fx must be a positive finite number, got 0.0"),
     ("cam0:\n  intrinsics: [1, 1, 1, 1]\n  resolution: [10, 10]\n  distortion_coeffs: [1, 2]\n",
      r"distortion must have 4 or 5"),
     ("cam0: [unclosed\n", r"not valid YAML"),

@@ -122,7 +122,7 @@ CASES = {
                    "range.csv: header"),
     "bad json": (lambda p: (p / "calib.json").write_text("{not json"), "calib.json: invalid JSON"),
     "bad rotation": (lambda p: _break(p, "calib.json", lambda t: t.replace('"fx"', '"fx_"')),
-                     "camera entry is incomplete"),
+                     "calib.json: camera.fx is missing"),
     "not a log": (lambda p: _break(p, "meta.json", lambda t: json.dumps({"format": "x"})),
                   "not an ofbench-log log"),
 }

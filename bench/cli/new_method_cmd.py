@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from bench.errors import BenchError
+from bench.names import MAX_NAME_CHARS
 
 _PYPROJECT = '''[build-system]
 requires = ["setuptools>=68"]
@@ -116,15 +117,32 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     name = args.name
+    shown = name if len(name) <= 40 else name[:37] + "..."
     if not re.fullmatch(r"[a-z][a-z0-9_]*", name) or keyword.iskeyword(name):
-        raise BenchError(f"method name {name!r} must be a lower-case Python identifier")
+        raise BenchError(f"method name {shown!r} must be a lower-case Python identifier")
+    if len(name) > MAX_NAME_CHARS:  # it names a folder, a package and a class
+        raise BenchError(f"method name {shown!r} is {len(name)} characters long; at most "
+                         f"{MAX_NAME_CHARS}")
+    from bench.registry import discover
+
+    taken = discover().get(name)
+    if taken is not None:  # the entry point would shadow it, or be shadowed
+        raise BenchError(f"method name {name!r} is taken ({taken.origin}: {taken.target}); "
+                         "choose another")
     pkg = f"bench_{name}"
     cls = "".join(p.capitalize() for p in name.split("_")) + "Estimator"
     root = args.dir / f"bench-{name.replace('_', '-')}"
+    if root.is_file() or root.is_symlink() and not root.is_dir():
+        raise BenchError(f"{root}: exists and is a file, not a folder")
     if root.exists():
         raise BenchError(f"{root} already exists")
+    if not args.dir.is_dir():
+        raise BenchError(f"{args.dir}: no such folder (--dir)")
     fmt = {"name": name, "pkg": pkg, "cls": cls, "dist": f"bench-{name.replace('_', '-')}"}
-    (root / pkg).mkdir(parents=True)
+    try:
+        (root / pkg).mkdir(parents=True)
+    except OSError as exc:
+        raise BenchError(f"{root}: cannot create the package folder ({exc.strerror})") from exc
     (root / "tests").mkdir()
     (root / "pyproject.toml").write_text(_PYPROJECT.format(**fmt))
     (root / pkg / "__init__.py").write_text(f'"""{name} plug-in for ofbench."""\n')

@@ -40,10 +40,15 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from bench import config
+    from bench.errors import BenchError
     from bench.machine import machine_info
     from bench.results import ResultStore
     from bench.runner import RunOptions, refuse
 
+    if args.out.resolve() == args.run_dir.resolve():
+        raise BenchError(f"{args.out}: --out must be another folder than RUN_DIR (re-fused "
+                         "results beside the originals would mix two back-ends in one run, "
+                         "shown as a trial spread)")
     overrides = config.merge(config.load_file(args.config) if args.config else {},
                              config.parse_set(args.set))
     opts = RunOptions(out_dir=args.out, force=args.force, align=args.align, progress=False,

@@ -10,6 +10,8 @@ from pathlib import Path
 from bench.cli.executor_args import add_executor_args, executor_options
 
 EXIT_SOME_FAILED = 3
+#: Beyond any camera's rate: a replay this fast only drops frames.
+MAX_RATE_HZ = 1.0e4
 
 
 def add_parser(sub) -> None:
@@ -80,6 +82,28 @@ def _check_args(args) -> None:
             raise ParameterError("--rate needs --realtime")
         if not (math.isfinite(args.rate) and args.rate > 0):
             raise ParameterError(f"--rate must be a positive number of Hz, got {args.rate:g}")
+        if args.rate > MAX_RATE_HZ:
+            raise ParameterError(f"--rate must be at most {MAX_RATE_HZ:g} Hz, got "
+                                 f"{args.rate:g}")
+
+
+def _check_log_names(logs: list[Path]) -> None:
+    """Two logs with one name would share rows of every table: refused before any run."""
+    import json
+
+    from bench.errors import DatasetError
+
+    seen: dict[str, Path] = {}
+    for p in logs:
+        try:
+            name = json.loads((Path(p) / "meta.json").read_text()).get("name", Path(p).name)
+        except (OSError, ValueError, AttributeError):
+            continue  # an unreadable meta.json is that log's recorded failure
+        name = str(name)
+        if name in seen:
+            raise DatasetError(f"two logs are named {name!r} in their meta.json: {seen[name]} "
+                               f"and {p} (tables key results by log name)")
+        seen[name] = Path(p)
 
 
 def run(args) -> int:
@@ -110,7 +134,9 @@ def run(args) -> int:
     suites = args.suite or ["default"]
     logs: list[Path] = []
     for spec in suites:
-        logs.extend(suite_logs(spec, generate=True, progress=not args.no_progress))
+        found = suite_logs(spec, generate=True, progress=not args.no_progress)
+        _check_log_names(found)
+        logs.extend(found)
     out = args.out or Path("reports") / (_slug(suites) + ("-realtime" if args.realtime else ""))
     opts = RunOptions(out_dir=out, trials=args.trials, force=args.force,
                       warmup_frames=args.warmup, max_frames=args.max_frames, align=args.align,

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -108,7 +109,10 @@ class RunData:
             try:
                 self._series[key] = store.load_series(key)
             except BenchError as exc:
-                log_.info("%s", exc)
+                if store.series_path(key).exists():  # there but unreadable: say which
+                    print(f"warning: {exc}", file=sys.stderr)
+                else:  # results stored without series (older runs): nothing to say
+                    log_.info("%s", exc)
             except (OSError, ValueError) as exc:  # a damaged npz: report, do not crash
                 log_.warning("%s: unreadable series (%s)", store.series_path(key), exc)
         return self._series[key]
