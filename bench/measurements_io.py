@@ -58,7 +58,7 @@ def encode(record: Mapping[str, Any]) -> bytes:
     for i, parts in enumerate(enc.pools):
         arrays[f"pool_{i}"] = np.concatenate(parts) if parts else np.empty(0)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez(buf, **arrays)  # uncompressed: deflating ~10 MB of flows costs ~1 s per pass
     return buf.getvalue()
 
 
