@@ -371,3 +371,23 @@ def test_a_log_replaces_only_a_log(tmp_path: Path) -> None:
     make_tiny_log(tmp_path, name="log", n_frames=3)
     make_tiny_log(tmp_path, name="log", n_frames=4)  # a log over a log: replaced
     assert len((tmp_path / "log" / "frames.csv").read_text().splitlines()) == 5
+
+
+def test_euroc_frame_names_stay_in_the_dataset(tmp_path: Path) -> None:
+    """EuRoC's cam0/data.csv names image files: a name that climbs out of data/ is refused
+    (the import would copy a file from elsewhere into a log meant to be shared)."""
+    import shutil
+
+    from bench.errors import LogError
+    from bench.importers.euroc import read_euroc
+    from tests.test_import_euroc import write_euroc
+
+    src = write_euroc(tmp_path / "E")
+    csv = src / "mav0" / "cam0" / "data.csv"
+    lines = csv.read_text().splitlines()
+    t, name = lines[1].split(",")
+    shutil.move(src / "mav0" / "cam0" / "data" / name, tmp_path / name)
+    lines[1] = f"{t},../../../../{name}"  # data/ -> cam0 -> mav0 -> E -> tmp_path
+    csv.write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogError, match="image file name"):
+        read_euroc(src)

@@ -33,6 +33,7 @@ from bench.errors import LogError
 from bench.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from bench.importers.calib_yaml import make_camera
 from bench.importers.common import ImportReport, Source, Table
+from bench.names import safe_component
 
 GT_SOURCES = ("state_groundtruth_estimate0", "vicon0", "leica0")
 
@@ -125,7 +126,8 @@ def read_euroc(src: str | Path, *, gt: str = "auto", camera: str = "cam0",
     try:
         fdf = pd.read_csv(frames_csv, header=0, skipinitialspace=True, dtype=str)
         t_frames = fdf.iloc[:, 0].str.strip().astype(np.int64).to_numpy()
-        files = [cam_dir / "data" / f.strip() for f in fdf.iloc[:, 1]]
+        files = [cam_dir / "data" / safe_component(  # one file in data/, never a path out
+            f.strip(), f"{frames_csv}: image file name", LogError) for f in fdf.iloc[:, 1]]
     except FileNotFoundError as exc:
         raise LogError(f"{frames_csv}: missing file") from exc
     except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError, IndexError,
