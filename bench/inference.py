@@ -55,9 +55,15 @@ from bench.machine import resolve_threads
 
 log = logging.getLogger(__name__)
 
-BACKENDS = ("torch", "torch_cl", "torch_bf16", "onnx", "openvino", "openvino_bf16")
+BACKENDS = ("torch", "torch_cl", "torch_bf16", "onnx", "openvino", "openvino_bf16",
+            "onnx_int8", "openvino_int8")
 PRECISION = {"torch": "f32", "torch_cl": "f32", "torch_bf16": "bf16", "onnx": "f32",
-             "openvino": "f32", "openvino_bf16": "bf16"}
+             "openvino": "f32", "openvino_bf16": "bf16", "onnx_int8": "int8",
+             "openvino_int8": "int8"}
+#: Stored pipeline-check verdicts per (net, backend, CPU class), written by
+#: ``scripts/accept_backends.py`` (docs/benchmarks.md, "Reduced precision").
+ACCEPTANCE_FILE = Path(__file__).with_name("acceptance.json")
+ACCEPTANCE_FORMAT = "ofbench-backend-acceptance/1"
 #: ONNX files exported here when the one beside the weights is missing or stale.
 CACHE_DIR = Path(os.environ.get("OFBENCH_CACHE", Path.home() / ".cache" / "ofbench")) / "onnx"
 _META_KEY = "ofbench_state_sha256"
@@ -79,6 +85,10 @@ class NetSpec:
         output_names: the ONNX output names, in ``forward``'s order.
         dynamic_axes: ONNX dynamic axes per input/output name.
         static_shape: input shape to compile OpenVINO for (None: dynamic).
+        calibration: int8 only: ``() -> batches`` of training inputs (float32, the
+            network's input layout), called once per weights when the quantised model is
+            not cached; None = no int8 backend.
+        calibration_id: names the calibration data in the quantised model's cache key.
     """
 
     name: str
@@ -88,6 +98,8 @@ class NetSpec:
     output_names: tuple[str, ...]
     dynamic_axes: dict[str, dict[int, str]] = field(default_factory=dict)
     static_shape: tuple[int, ...] | None = None
+    calibration: Callable[[], Sequence[np.ndarray]] | None = None
+    calibration_id: str = ""
 
 
 # --------------------------------------------------------------------------- export
@@ -160,6 +172,82 @@ def onnx_model(spec: NetSpec, beside: str | Path | None = None) -> tuple[Path | 
     if cached.is_file() and _onnx_state_hash(cached) == sha:
         return cached, cached.read_bytes()
     data = export_onnx(spec)
+    try:
+        _atomic_write(cached, data)
+        return cached, data
+    except OSError:
+        return None, data
+
+
+def _output_tail(model: Any) -> list[str]:
+    """Names of the nodes from the last Conv/Gemm/MatMul to the graph's outputs.
+
+    They stay f32 in the int8 model: a quantised last layer, logit or sigmoid puts every
+    output on a 1/255 grid and moves candidates across an operating threshold (on the
+    patch CNN: 0.987 kept-set agreement quantised, 0.993 with the tail in f32).
+    """
+    nodes = list(model.graph.node)
+    last = max((i for i, n in enumerate(nodes) if n.op_type in ("Conv", "Gemm", "MatMul")),
+               default=len(nodes))
+    return [n.name for n in nodes[last:]]
+
+
+def quantized_onnx(spec: NetSpec, beside: str | Path | None = None) -> tuple[Path | None, bytes]:
+    """The statically quantised int8 ONNX model of ``spec`` (QDQ, weights int8 per
+    channel, activations uint8, MinMax ranges calibrated on ``spec.calibration()``), the
+    output tail in f32 (:func:`_output_tail`). Cached like :func:`onnx_model`, keyed by the
+    weights' hash and ``spec.calibration_id``.
+
+    Raises:
+        InferenceError: the spec has no calibration data.
+    """
+    if spec.calibration is None:
+        raise InferenceError(f"{spec.name}: no calibration data: no int8 model")
+    sha = state_sha256(spec.module)
+    tag = hashlib.sha256(spec.calibration_id.encode()).hexdigest()[:8]
+    cached = CACHE_DIR / f"{spec.name}-{sha[:16]}-int8-{tag}.onnx"
+    if cached.is_file() and _onnx_state_hash(cached) == sha:
+        return cached, cached.read_bytes()
+    import tempfile
+
+    import onnx
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    batches = list(spec.calibration())
+    if not batches:
+        raise InferenceError(f"{spec.name}: calibration data is empty: no int8 model")
+
+    class _Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self._it = iter(batches)
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            x = next(self._it, None)
+            return None if x is None else {spec.input_name: np.asarray(x, np.float32)}
+
+    _, f32 = onnx_model(spec, beside)
+    with tempfile.TemporaryDirectory(prefix="ofb-int8-") as tmp:
+        src, pre, out = (Path(tmp) / n for n in ("f32.onnx", "pre.onnx", "int8.onnx"))
+        src.write_bytes(f32)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            quant_pre_process(str(src), str(pre))
+            quantize_static(str(pre), str(out), _Reader(), quant_format=QuantFormat.QDQ,
+                            per_channel=True, activation_type=QuantType.QUInt8,
+                            weight_type=QuantType.QInt8, calibrate_method=CalibrationMethod.MinMax,
+                            nodes_to_exclude=_output_tail(onnx.load(str(pre))))
+        model = onnx.load(str(out))
+    if not any(p.key == _META_KEY for p in model.metadata_props):  # kept through ORT's passes?
+        entry = model.metadata_props.add()
+        entry.key, entry.value = _META_KEY, sha
+    data = model.SerializeToString()
     try:
         _atomic_write(cached, data)
         return cached, data
@@ -263,6 +351,31 @@ def _capabilities(cls: str) -> Capabilities:
                         frozenset(ov_caps))
 
 
+def hardware_class() -> str:
+    """The CPU class whose verdicts and baselines apply here: the simulated class if one is
+    in force, else the class of :data:`CPU_CLASSES` with this CPU's feature set (vendor
+    first; a combination no class has is named by vendor and features, e.g.
+    ``intel_bf16_vnni``, and so has no verdicts or baseline of its own)."""
+    caps = capabilities()
+    if caps.cpu_class != "native":
+        return caps.cpu_class
+    have = frozenset(f for f in ("bf16", "vnni", "amx") if getattr(caps, f))
+    vendor = "amd" if "AuthenticAMD" in _cpu_vendor() else "intel"
+    mine = [n for n, f in CPU_CLASSES.items() if f == have and n.startswith(vendor)]
+    return mine[0] if mine else f"{vendor}_{'_'.join(sorted(have)) or 'avx2'}"
+
+
+@lru_cache(maxsize=1)
+def _cpu_vendor() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("vendor_id"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return ""
+
+
 def cpu_has_bf16() -> bool:
     """bf16 arithmetic usable here (hardware bf16, allowed by the CPU class)."""
     return capabilities().bf16
@@ -298,7 +411,12 @@ def unavailable_reason(name: str) -> str | None:
         if name == "openvino_bf16" and "BF16" not in caps.openvino:
             return ("CPU has no bf16 instructions (OpenVINO capabilities: "
                     + ",".join(sorted(caps.openvino)) + ")" + where)
-    if name == "onnx":
+    if name.endswith("_int8"):
+        if not (caps.vnni or caps.amx):  # without int8 dot products int8 is no faster
+            return "CPU has no VNNI or AMX int8 instructions" + where
+        if name == "openvino_int8" and "INT8" not in caps.openvino:
+            return "OpenVINO offers no INT8 on this CPU" + where
+    if name.startswith("onnx") or name.endswith("_int8"):  # int8 is quantised by ORT
         try:
             import onnxruntime  # noqa: F401
         except ImportError:
@@ -353,11 +471,12 @@ class TorchBackend(Backend):
 class OnnxRuntimeBackend(Backend):
     """ONNX Runtime CPU session: ``threads`` intra-op, sequential, no spinning."""
 
-    def __init__(self, spec: NetSpec, *, threads: int, onnx_beside: str | Path | None = None
-                 ) -> None:
+    def __init__(self, spec: NetSpec, *, threads: int, onnx_beside: str | Path | None = None,
+                 precision: str = "f32") -> None:
         import onnxruntime as ort
 
-        self.name, self.precision, self.threads = "onnx", "f32", threads
+        self.name = "onnx" if precision == "f32" else f"onnx_{precision}"
+        self.precision, self.threads = precision, threads
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
@@ -365,7 +484,7 @@ class OnnxRuntimeBackend(Backend):
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         # no busy-waiting between calls: the other stages of a frame need the cores
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        _, data = onnx_model(spec, onnx_beside)
+        _, data = (quantized_onnx if precision == "int8" else onnx_model)(spec, onnx_beside)
         self._sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
         self._input = spec.input_name
 
@@ -381,7 +500,8 @@ class OpenVinoBackend(Backend):
         self.name = "openvino" if precision == "f32" else f"openvino_{precision}"
         self.precision, self.threads = precision, threads
         core = _ov_core()
-        path, data = onnx_model(spec, onnx_beside)
+        # int8: the quantised QDQ model, its f32 tail kept f32 (hint f32, not bf16)
+        path, data = (quantized_onnx if precision == "int8" else onnx_model)(spec, onnx_beside)
         if path is not None:
             model = core.read_model(str(path))
         else:  # in-memory ONNX (cache not writable)
@@ -389,7 +509,8 @@ class OpenVinoBackend(Backend):
         if spec.static_shape is not None:
             model.reshape({spec.input_name: list(spec.static_shape)})
         config = {"PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": "1",
-                  "INFERENCE_NUM_THREADS": str(threads), "INFERENCE_PRECISION_HINT": precision,
+                  "INFERENCE_NUM_THREADS": str(threads),
+                  "INFERENCE_PRECISION_HINT": "f32" if precision == "int8" else precision,
                   "ENABLE_CPU_PINNING": "NO"}  # the cores are shared with the other stages
         self._compiled = core.compile_model(model, "CPU", config)
         self._req = self._compiled.create_infer_request()
@@ -408,14 +529,17 @@ def make_backend(spec: NetSpec, name: str, *, threads: int = 0,
         InferenceError: unknown name, or the backend cannot run on this machine.
     """
     why = unavailable_reason(name)
+    if why is None and PRECISION.get(name) == "int8" and spec.calibration is None:
+        why = "no calibration data for an int8 model of this network"
     if why is not None:
         raise InferenceError(f"{spec.name}: backend {name} unavailable: {why}")
     n = resolve_threads(threads)
     try:
         if name.startswith("torch"):
             return TorchBackend(spec, threads=n, variant=name)
-        if name == "onnx":
-            return OnnxRuntimeBackend(spec, threads=n, onnx_beside=onnx_beside)
+        if name.startswith("onnx"):
+            return OnnxRuntimeBackend(spec, threads=n, onnx_beside=onnx_beside,
+                                      precision=PRECISION[name])
         return OpenVinoBackend(spec, threads=n, precision=PRECISION[name],
                                onnx_beside=onnx_beside)
     except InferenceError:
@@ -457,11 +581,53 @@ def time_backends(backends: Sequence[Backend], x: np.ndarray, *, repeats: int = 
     return [float(np.median(t)) for t in times]
 
 
+def load_verdicts(path: str | Path | None = None) -> dict[str, dict[str, Any]]:
+    """The stored pipeline-check verdicts, ``{"<net>/<backend>/<cpu class>": verdict}``
+    (empty if the file is missing; a malformed file is an error, never "accepted")."""
+    import json
+
+    p = Path(path) if path is not None else ACCEPTANCE_FILE
+    if not p.is_file():
+        return {}
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError) as exc:
+        raise InferenceError(f"{p}: unreadable backend verdicts: {exc}") from exc
+    if not isinstance(data, dict) or data.get("format") != ACCEPTANCE_FORMAT:
+        raise InferenceError(f"{p}: not a backend verdict file ({ACCEPTANCE_FORMAT})")
+    return dict(data.get("verdicts") or {})
+
+
+def verdict_key(net: str, backend: str, cls: str) -> str:
+    return f"{net}/{backend}/{cls}"
+
+
+def pipeline_verdict(spec: NetSpec, backend: str) -> tuple[bool, str]:
+    """``(accepted, why)``: whether the stored pipeline check (:data:`ACCEPTANCE_FILE`)
+    accepted reduced-precision ``backend`` for these weights, at this input shape, on this
+    CPU class (:func:`hardware_class`)."""
+    cls = hardware_class()
+    v = load_verdicts().get(verdict_key(spec.name, backend, cls))
+    if v is None:
+        return False, (f"no pipeline-check verdict for {spec.name} / {backend} on CPU class "
+                       f"{cls} (python scripts/accept_backends.py)")
+    if state_sha256(spec.module)[:16] not in v.get("net_sha256", []):
+        return False, f"the pipeline check of {backend} on {cls} was made on other weights"
+    shape = list(spec.static_shape) if spec.static_shape is not None else None
+    if v.get("input_shape") is not None and shape is not None and shape != v["input_shape"]:
+        return False, (f"the pipeline check of {backend} on {cls} was made at input "
+                       f"{v['input_shape']}, not {shape}")
+    if not v.get("accepted"):
+        return False, f"refused by the pipeline check on {cls}: {v.get('reason', '?')}"
+    return True, f"accepted by the pipeline check on {cls}"
+
+
 def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
                    probes: Sequence[np.ndarray], agreement: Agreement, timing_input: np.ndarray,
                    threads: int = 0, repeats: int = 5, onnx_beside: str | Path | None = None,
                    fallback: str = "torch",
-                   reference: Sequence[tuple[np.ndarray, ...]] | None = None) -> Choice:
+                   reference: Sequence[tuple[np.ndarray, ...]] | None = None,
+                   require_pipeline: bool = False) -> Choice:
     """The backend to run ``spec`` with, and why.
 
     Args:
@@ -474,6 +640,9 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
         timing_input: the input the candidates are timed on (the run's size).
         threads: 0 = the run's pinned count (:func:`bench.machine.run_threads`).
         reference: eager f32 outputs on ``probes`` if the caller has them (cached).
+        require_pipeline: ``auto`` takes a reduced-precision candidate only if the stored
+            pipeline check accepted it too (:func:`pipeline_verdict`); it is not even
+            built otherwise. A forced backend runs either way, its verdict reported.
 
     Raises:
         InferenceError: a forced backend is unavailable or disagrees.
@@ -485,6 +654,13 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
     built: list[Backend] = []
     report: dict[str, dict[str, Any]] = {}
     for name in names:
+        verdict: dict[str, Any] = {}
+        if require_pipeline and PRECISION.get(name, "f32") != "f32":
+            accepted, why = pipeline_verdict(spec, name)
+            verdict = {"pipeline": "accepted" if accepted else why}
+            if not accepted and prefer == "auto":
+                report[name] = {"available": False, "precision": PRECISION[name], "why": why}
+                continue
         try:
             b = ref if name == "torch" else make_backend(spec, name, threads=n,
                                                            onnx_beside=onnx_beside)
@@ -495,7 +671,7 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
             report[name] = {"available": False, "why": str(exc).split(": ", 2)[-1]}
             continue
         agree = agreement(ref_out, got)
-        report[name] = {"available": True, "precision": b.precision, **agree}
+        report[name] = {"available": True, "precision": b.precision, **agree, **verdict}
         if agree["ok"]:
             built.append(b)
         elif prefer != "auto":
@@ -518,7 +694,8 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
     elif len(built) > 1 or report.get(chosen.name, {}).get("ok"):
         reason = "fastest agreeing" + ("" if len(built) > 1 else " (only one)")
     out = {"backend": chosen.name, "precision": chosen.precision, "threads": chosen.threads,
-           "backend_reason": reason, "backend_candidates": report}
-    if cpu_class() != "native":  # a simulated class is part of what the result measured
-        out["cpu_class"] = cpu_class()
+           "backend_reason": reason, "backend_candidates": report,
+           # the class (simulated or this CPU's) and weights the verdicts are looked up for
+           "cpu_class": hardware_class(), "net": spec.name,
+           "net_sha256": state_sha256(spec.module)[:16]}
     return Choice(chosen, out)

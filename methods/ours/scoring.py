@@ -1,12 +1,16 @@
 """The patch CNN behind the core's inference layer (:mod:`bench.inference`).
 
 Backends: ``eager`` (f32 PyTorch, the reference), ``channels_last``, ``torch_bf16``,
-``onnx`` (ONNX Runtime), ``openvino``, ``openvino_bf16``. A backend is accepted only if it
+``onnx`` (ONNX Runtime), ``openvino``, ``openvino_bf16``, ``onnx_int8`` / ``openvino_int8``
+(statically quantised, calibrated on train-suite patches: :func:`calibration_batches`).
+A backend is accepted only if it
 agrees with the eager f32 reference on probe batches of real photograph patches
 (:func:`probe_batches`): at every operating threshold ``tau`` in :data:`THRESHOLDS` (the
 adaptive threshold's range) the kept set ``s > tau`` must agree on at least
 :data:`MIN_KEPT_AGREEMENT` of the candidates; the maximum score difference is reported.
-``"auto"`` takes the fastest backend that passes on this machine, timed on
+``"auto"`` considers a reduced-precision backend only where the stored pipeline check
+(``scripts/accept_backends.py``, docs/benchmarks.md) accepted it on this CPU class, and
+takes the fastest that passes on this machine, timed on
 :data:`TIMING_PATCHES` patches (the shared tracker's candidate count), and records why.
 """
 
@@ -27,12 +31,17 @@ log = logging.getLogger(__name__)
 
 #: User-facing names -> :mod:`bench.inference` names.
 ALIASES = {"eager": "torch", "channels_last": "torch_cl", "torch_bf16": "torch_bf16",
-           "onnx": "onnx", "openvino": "openvino", "openvino_bf16": "openvino_bf16"}
+           "onnx": "onnx", "openvino": "openvino", "openvino_bf16": "openvino_bf16",
+           "onnx_int8": "onnx_int8", "openvino_int8": "openvino_int8"}
 BACKENDS = ("auto", *ALIASES)
 _NAMES = {v: k for k, v in ALIASES.items()}
 #: What ``auto`` tries; channels-last PyTorch (4-5x slower than ONNX Runtime here) is
 #: the fallback when no compiled runtime is available.
-AUTO_CANDIDATES = ("openvino_bf16", "torch_bf16", "openvino", "onnx")
+AUTO_CANDIDATES = ("openvino_bf16", "openvino_int8", "onnx_int8", "torch_bf16", "openvino",
+                   "onnx")
+#: int8 calibration: ORB candidates' patches on the first frames of every train flight.
+CALIB_FRAMES_PER_LOG = (0, 20)
+CALIB_PER_FRAME = 100
 #: Probe patches per photograph (10 photographs: a 1000-patch check).
 PROBE_PER_PHOTO = 100
 #: Operating thresholds of the agreement check: Algorithm 1 keeps tau in [0.5, 0.8].
@@ -53,7 +62,39 @@ def net_spec(model: FeatureScoreNet) -> Any:
     return NetSpec(name="ours-patch-cnn", module=model.eval(),
                    example=torch.zeros(2, 1, PATCH_SIZE, PATCH_SIZE), input_name="patches",
                    output_names=("scores",),
-                   dynamic_axes={"patches": {0: "n"}, "scores": {0: "n"}})
+                   dynamic_axes={"patches": {0: "n"}, "scores": {0: "n"}},
+                   calibration=calibration_batches,
+                   calibration_id=f"train ORB patches {CALIB_FRAMES_PER_LOG} x {CALIB_PER_FRAME}")
+
+
+def calibration_batches() -> list[np.ndarray]:
+    """int8 calibration batches ``(n, 1, 32, 32)``: the strongest :data:`CALIB_PER_FRAME`
+    ORB candidates' patches (the tracker's detector) on frames :data:`CALIB_FRAMES_PER_LOG`
+    of every train-suite flight: the network's training distribution, never the probe
+    photographs the agreement check uses.
+
+    Raises:
+        bench.errors.DatasetError: the train suite is not generated
+            (``bench datasets generate train``).
+    """
+    import cv2
+
+    from bench.logio import open_log
+    from bench.suites import suite_logs
+    from methods.ours.patches import extract_patches
+
+    orb = cv2.ORB_create(nfeatures=TIMING_PATCHES, scaleFactor=1.4, nlevels=1, fastThreshold=10)
+    out = []
+    for path in suite_logs("train", generate=False, progress=False):
+        for f in open_log(path).iter_frames(stop=max(CALIB_FRAMES_PER_LOG) + 1):
+            if f.index not in CALIB_FRAMES_PER_LOG:
+                continue
+            kps = sorted(orb.detect(f.image, None), key=lambda k: -k.response)
+            if kps:
+                pts = cv2.KeyPoint_convert(kps[:CALIB_PER_FRAME]).reshape(-1, 2)
+                out.append(np.ascontiguousarray(extract_patches(f.image, pts)[:, None],
+                                                np.float32))
+    return out
 
 
 def export_onnx(model: FeatureScoreNet, path: str | Path | io.BytesIO) -> None:
@@ -168,7 +209,7 @@ class PatchScorer:
                 spec, "auto" if backend == "auto" else ALIASES[backend],
                 candidates=AUTO_CANDIDATES, probes=probes, agreement=kept_set_agreement,
                 timing_input=timing, threads=threads, onnx_beside=onnx_path, repeats=3,
-                fallback="torch_cl", reference=_reference(spec, probes))
+                fallback="torch_cl", reference=_reference(spec, probes), require_pipeline=True)
         except InferenceError as exc:
             raise ModelError(f"scoring backend {backend}: {exc}") from exc
         self._fn = choice.backend

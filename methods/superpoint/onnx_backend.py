@@ -6,8 +6,11 @@ detector-only net, :class:`~methods.superpoint.model.HeatmapNet`, which LK track
 uses). Keypoint extraction is shared (:func:`~methods.superpoint.model.extract_keypoints`)
 and runs on the runtime's own output buffer. :func:`choose_backend` accepts a backend
 (reduced precision included) only if its top-k keypoints agree with eager f32's on at
-least ``min_agreement`` (95 %) of the points on every probe image, and takes the
-fastest that passes.
+least ``min_agreement`` (95 %) of the points on every probe image, a keypoint matching
+when one of the other set lies within :data:`MATCH_TOL_PX` (the repeatability criterion
+of the detector literature), and, for reduced precision under ``auto``, the stored
+pipeline check accepted it on this CPU class (docs/benchmarks.md); it takes the fastest
+that passes.
 """
 
 from __future__ import annotations
@@ -24,9 +27,15 @@ if TYPE_CHECKING:  # torch is imported on use: the estimator module imports this
     from methods.superpoint.model import SuperPointNet
 
 #: superpoint.backend values (``auto`` = the fastest that agrees).
-BACKENDS = ("auto", "torch", "torch_bf16", "onnx", "openvino", "openvino_bf16")
-AUTO_CANDIDATES = ("openvino_bf16", "torch_bf16", "openvino", "onnx", "torch")
+BACKENDS = ("auto", "torch", "torch_bf16", "onnx", "openvino", "openvino_bf16", "onnx_int8",
+            "openvino_int8")
+AUTO_CANDIDATES = ("openvino_bf16", "openvino_int8", "onnx_int8", "torch_bf16", "openvino",
+                   "onnx", "torch")
 MIN_AGREEMENT = 0.95
+#: A keypoint agrees when the other set has one within this distance (network px).
+MATCH_TOL_PX = 1.0
+#: int8 calibration: frames 0 and 20 of every train-suite flight at the network's size.
+CALIB_FRAMES = (0, 20)
 
 
 def net_spec(net: SuperPointNet, height: int, width: int, *, descriptors: bool = True) -> Any:
@@ -44,7 +53,30 @@ def net_spec(net: SuperPointNet, height: int, width: int, *, descriptors: bool =
         axes["descriptors"] = {2: "hc", 3: "wc"}
     return NetSpec(name="superpoint" if descriptors else "superpoint-det", module=module,
                    example=torch.zeros(1, 1, 64, 64), input_name="image", output_names=outs,
-                   dynamic_axes=axes, static_shape=(1, 1, height, width))
+                   dynamic_axes=axes, static_shape=(1, 1, height, width),
+                   calibration=lambda: calibration_images(height, width),
+                   calibration_id=f"train frames {CALIB_FRAMES} at {width}x{height}")
+
+
+def calibration_images(height: int, width: int) -> list[np.ndarray]:
+    """int8 calibration inputs ``(1, 1, height, width)`` in [0, 1]: frames
+    :data:`CALIB_FRAMES` of every train-suite flight, resized as the estimator does.
+
+    Raises:
+        bench.errors.DatasetError: the train suite is not generated.
+    """
+    import cv2
+
+    from bench.logio import open_log
+    from bench.suites import suite_logs
+
+    out = []
+    for path in suite_logs("train", generate=False, progress=False):
+        for f in open_log(path).iter_frames(stop=max(CALIB_FRAMES) + 1):
+            if f.index in CALIB_FRAMES:
+                small = cv2.resize(f.image, (width, height), interpolation=cv2.INTER_AREA)
+                out.append((small.astype(np.float32) * np.float32(1 / 255))[None, None])
+    return out
 
 
 class DenseBackend:
@@ -96,12 +128,21 @@ class BackendChoice:
     report: dict[str, Any]
 
 
-def keypoint_agreement(a: np.ndarray, b: np.ndarray) -> float:
-    """Share of the points ``a`` ``(N, 2)`` found exactly in ``b`` ``(M, 2)`` (1 if both empty)."""
+def keypoint_agreement(a: np.ndarray, b: np.ndarray, tol_px: float = MATCH_TOL_PX) -> float:
+    """Repeatability of ``a`` ``(N, 2)`` and ``b`` ``(M, 2)``: the share of the points of
+    both sets that have a point of the other within ``tol_px`` (1 if both are empty;
+    ``tol_px=0``: identical positions only)."""
     if len(a) == 0 and len(b) == 0:
         return 1.0
-    common = {tuple(p) for p in a.tolist()} & {tuple(p) for p in b.tolist()}
-    return len(common) / max(len(a), len(b))
+    if len(a) == 0 or len(b) == 0:
+        return 0.0
+    from scipy.spatial import cKDTree
+
+    a, b = np.asarray(a, float).reshape(-1, 2), np.asarray(b, float).reshape(-1, 2)
+    tol = tol_px + 1e-9  # a point exactly tol_px away counts
+    hit_a = np.isfinite(cKDTree(b).query(a, distance_upper_bound=tol)[0])
+    hit_b = np.isfinite(cKDTree(a).query(b, distance_upper_bound=tol)[0])
+    return float((hit_a.sum() + hit_b.sum()) / (len(a) + len(b)))
 
 
 def probe_images(image: np.ndarray) -> list[np.ndarray]:
@@ -129,7 +170,8 @@ def choose_backend(net: SuperPointNet, image: np.ndarray, *, prefer: str, thread
             (:class:`~bench.errors.BenchError`) if its keypoints disagree.
         threads: 0 = the run's pinned count.
         keypoints_of: heatmap -> ``(N, 2)`` keypoints (the estimator's extraction: top-k).
-        min_agreement: least share of identical top-k keypoints on every probe image.
+        min_agreement: least share of top-k keypoints matched within :data:`MATCH_TOL_PX`
+            on every probe image.
         descriptors: serve the full net (True) or the detector path only.
     """
     from bench.inference import InferenceError
@@ -152,7 +194,7 @@ def choose_backend(net: SuperPointNet, image: np.ndarray, *, prefer: str, thread
     try:
         choice = choose(spec, prefer, candidates=AUTO_CANDIDATES, probes=probes,
                         agreement=agreement, timing_input=probes[0], threads=threads,
-                        repeats=repeats, fallback="torch")
+                        repeats=repeats, fallback="torch", require_pipeline=True)
     except InferenceError as exc:
         raise BenchError(f"superpoint: {exc}") from exc
     rep = dict(choice.report)
