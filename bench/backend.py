@@ -9,6 +9,7 @@ Parameters are the ``fusion`` section of the configuration (``--set fusion.key=v
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -113,6 +114,19 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     # about something else), which a forced update turned into a height error of tens
     # of cm at a 1 cm sigma; without it P_z grows on the IMU until the gate re-opens
     "gating_recover_range": False,
+    # innovation-based scale of the camera's covariance (docs/backend.md, "Adaptive
+    # camera noise"): R_cam -> lambda R_cam, lambda >= 1 the scale under which the median
+    # NIS of the camera innovations of the last cam_adapt_window_s seconds (this one
+    # included) is the chi-square median; at most cam_adapt_max (a front-end further off
+    # than that is gated as before); false: the front-end's covariance as reported
+    "cam_adapt": True,
+    "cam_adapt_window_s": 1.0,
+    "cam_adapt_min_n": 5,
+    "cam_adapt_max": 100.0,
+    # Student-t weighting of accepted camera updates (dof nu; 0: off): R / w with
+    # w = min(1, (nu + m) / (nu + NIS)), so a large innovation inside the gate is
+    # down-weighted instead of taken at full weight or dropped
+    "cam_robust_dof": 0.0,
 }
 _CHOICES = {"derotation": ("thesis", "exact"), "altitude": ("range", "range_cos_tilt"),
             "height_source": ("range", "mocap", "state"),
@@ -139,6 +153,8 @@ class BackendResult:
         cov_camera_mps2: ``(F, 2, 2)`` covariance of ``v_camera_mps`` used in the update,
             NaN where no measurement was fused.
         h_m: ``(F,)`` the altitude that scaled each frame's flow (eq. 16), NaN where none.
+        cam_scale: ``(F,)`` the adaptive scale ``lambda`` of each frame's camera
+            covariance (already in ``cov_camera_mps2``; 1: as reported), NaN where none.
     """
 
     t_ns: np.ndarray
@@ -151,6 +167,7 @@ class BackendResult:
     stats: dict = field(default_factory=dict)
     cov_camera_mps2: np.ndarray | None = None
     h_m: np.ndarray | None = None
+    cam_scale: np.ndarray | None = None
 
 
 def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
@@ -182,6 +199,11 @@ def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
         raise ParameterError(f"fusion.cam_bias_tau_s must be > 0, got {c['cam_bias_tau_s']}")
     if not 0.0 <= c["cam_bias_frac"] < 1.0:
         raise ParameterError(f"fusion.cam_bias_frac must lie in [0, 1), got {c['cam_bias_frac']}")
+    if c["cam_adapt_window_s"] <= 0 or c["cam_adapt_min_n"] < 1 or c["cam_adapt_max"] < 1:
+        raise ParameterError("fusion.cam_adapt_window_s must be > 0, cam_adapt_min_n >= 1 "
+                             "and cam_adapt_max >= 1")
+    if c["cam_robust_dof"] < 0:
+        raise ParameterError(f"fusion.cam_robust_dof must be >= 0, got {c['cam_robust_dof']}")
     for key in ("cam_floor_px", "cam_default_px"):
         if c[key] < 0:
             raise ParameterError(f"fusion.{key} must be >= 0, got {c[key]}")
@@ -279,6 +301,9 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
           "n_range_nis_out95": 0, "sigma_cam_sum": 0.0,
           "height_from_groundtruth": int(c["height_source"] == "mocap")}
     gates = _Gates(c, st)
+    scale = _CamScale(c)
+    gates.on_forced = scale.forget
+    scale_out = np.full(F, np.nan)
     height = _HeightSource(log, c, tf, axis)
     prev_alt: tuple[float, float] | None = None  # (t_s, altitude) for the v_z model
     sigma_r = c["sigma_range_m"]
@@ -337,13 +362,19 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
                 # in the noise), so the gyro-bias error is in the innovation too
                 H = H.copy()
                 H[:, 9:12] += h_out[k] * (_E @ R_bc.T)
+            # z = h(x) + sqrt(f) L beta + n, L L^T = R, cov(n) = (1 - f) R (bias states);
+            # R = lam R_cam with the innovation-based scale lam (cam_adapt)
+            f = c["cam_bias_frac"] if ekf.n > 15 else 0.0
+            L0 = np.sqrt(f) * np.linalg.cholesky(cov) if f > 0 else None
+            lam = scale.scale(t_ev, ekf, z - hx, H, cov, L0, f)
+            cov = lam * cov
             cov_white = cov
-            if ekf.n > 15:  # z = h(x) + sqrt(f) L beta + n, cov(n) = (1 - f) R
-                f = c["cam_bias_frac"]
-                L = np.sqrt(f) * np.linalg.cholesky(cov)
+            if L0 is not None:
+                L = np.sqrt(lam) * L0
                 hx = hx + L @ ekf.gm
                 H = np.concatenate([H, L], axis=1)
                 cov_white = (1.0 - f) * cov
+            scale_out[k] = lam
             v_cam_out[k] = z
             v_world_out[k] = geometry.camera_to_world(
                 np.array([z[0], z[1], v_cam_pred[2]]), R_bc, ekf.R,
@@ -360,11 +391,15 @@ def run_backend(log: FlightLog, measurements: Sequence[Measurement],
     st["nis_range_mean"] = st.pop("nis_range_sum") / max(n_rng, 1)
     st["sigma_cam_mean_mps"] = st.pop("sigma_cam_sum") / max(n_cam, 1)
     st["geometry_time_s"] = geo_time
+    fin = scale_out[np.isfinite(scale_out)]
+    st["cam_scale_median"] = float(np.median(fin)) if len(fin) else float("nan")
+    st["cam_scale_max"] = float(fin.max()) if len(fin) else float("nan")
+    st["n_cam_scaled"] = int(np.sum(fin > 1.0))
     st["n_imu_samples"] = len(imu_s)
     est = Trajectory(tf.copy(), p_out, q_out, v_out)
     return BackendResult(t_ns=tf.copy(), v_camera_mps=v_cam_out, v_world_meas_mps=v_world_out,
                          estimate=est, P=P_out, conf=c, ekf_time_s=total - geo_time, stats=st,
-                         cov_camera_mps2=cov_out, h_m=h_out)
+                         cov_camera_mps2=cov_out, h_m=h_out, cam_scale=scale_out)
 
 
 #: Error-state block a sensor's recovery re-opens: camera -> velocity, range -> height p_z
@@ -397,6 +432,9 @@ class _Gates:
         self.recover_n = int(c["gating_recover_n"])
         self.recover = {"cam": True, "range": bool(c["gating_recover_range"])}
         self.prob = float(c["gating_prob"])
+        self.robust_dof = float(c["cam_robust_dof"])
+        #: called after a forced camera update (the adaptive scale forgets its window)
+        self.on_forced: Callable[[], None] | None = None
         self.st = st
         self.rejected: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"cam": [],
                                                                           "range": []}
@@ -419,7 +457,15 @@ class _Gates:
                 d = np.ones(ekf.n)
                 d[_RECOVER_BLOCK[sensor]] = np.sqrt(alpha)
                 ekf.P = d[:, None] * ekf.P * d[None, :]
+        nu = self.robust_dof if sensor == "cam" else 0.0
+        nis = None
+        if nu > 0 and not force:  # Student-t weight inside the gate: R / w
+            nis = ekf.nis(y, H, Rm)
+            if nis <= ekf.gate_threshold(len(y)):
+                Rm = Rm / min(1.0, (nu + len(y)) / (nu + nis))
         out = ekf.update(y, H, Rm, gate=not force)
+        if nis is not None:  # the test statistics are the unweighted update's
+            out = dataclasses.replace(out, nis=nis)
         st = self.st
         st[f"nis_{sensor}_sum"] += out.nis
         dof = len(y)
@@ -431,10 +477,96 @@ class _Gates:
             st[f"n_{sensor}_updates"] += 1
             st[f"n_{sensor}_forced"] += int(force)
             runs.clear()
+            if force and sensor == "cam" and self.on_forced is not None:
+                self.on_forced()
         else:
             st[f"n_{sensor}_rejected"] += 1
             runs.append((out.y, out.S))
             del runs[:-self.recover_n]
+
+
+class _CamScale:
+    """The innovation-based scale ``lambda >= 1`` of the camera's covariance.
+
+    A front-end's reported covariance ``R`` may be right in shape and wrong in size
+    (calibrated on other images). The innovations say by how much: over the camera
+    updates of the last ``cam_adapt_window_s`` seconds (accepted or not; this one
+    included), each with its innovation ``y_i`` and the state's share ``A_i = H P H^T``
+    at its time, ``lambda`` is the scale under which the **median** of
+    ``y_i^T (A_i + lambda R_i)^-1 y_i`` is the chi-square median of the update's dof
+    (a windowed innovation-covariance estimate, as Mohamed & Schwarz 1999 adapt ``R``,
+    with the median so that a minority of gross outliers does not set it; they stay for
+    the gate). With the bias states ``R_i`` enters twice, as the white part
+    ``(1 - f) R`` and through ``L = sqrt(f lambda) L_0`` in ``H``:
+    ``S = A + sqrt(lambda) (B + B^T) + lambda D``, ``B = H_x P_xb L_0^T``,
+    ``D = L_0 P_bb L_0^T + (1 - f) R``, ``y = y_0 - sqrt(lambda) L_0 beta``.
+
+    One-sided, ``1 <= lambda <= cam_adapt_max``: the reported covariance carries the
+    frame-to-frame correlation factor and the bias states' share, so a well-calibrated
+    front-end's per-frame NIS is below the chi-square median by design (docs/backend.md);
+    shrinking ``R`` to it would undo what protects the NEES. Fewer than
+    ``cam_adapt_min_n`` updates in the window: 1. A forced update (the gate's recovery:
+    the filter was off, not the sensor) empties the window.
+    """
+
+    def __init__(self, c: Mapping[str, Any]) -> None:
+        self.on = bool(c["cam_adapt"])
+        self.window_s = float(c["cam_adapt_window_s"])
+        self.min_n = int(c["cam_adapt_min_n"])
+        self.log_max = float(np.log(c["cam_adapt_max"]))
+        self.hist: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                              np.ndarray]] = []
+        self._median: dict[int, float] = {}
+
+    def forget(self) -> None:
+        """After a forced update (gating recovery): the run of rejections measured the
+        filter's error, not the sensor's noise, so the window starts again."""
+        self.hist.clear()
+
+    def scale(self, t_s: float, ekf: ErrorStateEKF, y0: np.ndarray, H: np.ndarray,
+              R: np.ndarray, L0: np.ndarray | None, f: float) -> float:
+        """``lambda`` for the update at ``t_s`` with innovation ``y0`` (without the bias
+        states' term), ``H (m, 15)``, the reported ``R``, ``L0 = sqrt(f) chol(R)``."""
+        if not self.on:
+            return 1.0
+        P = ekf.P
+        A = H @ P[:15, :15] @ H.T
+        if L0 is None:
+            B, D, g = np.zeros_like(A), R, np.zeros_like(y0)
+        else:
+            B = H @ P[:15, 15:] @ L0.T
+            B = B + B.T
+            D = L0 @ P[15:, 15:] @ L0.T + (1.0 - f) * R
+            g = L0 @ ekf.gm
+        self.hist.append((t_s, y0, g, A, B, D))
+        while self.hist and self.hist[0][0] < t_s - self.window_s:
+            self.hist.pop(0)
+        if len(self.hist) < self.min_n:
+            return 1.0
+        m = len(y0)
+        if m not in self._median:
+            self._median[m] = float(chi2.median(m))
+        target = self._median[m]
+        _, y0s, gs, As, Bs, Ds = (np.array(x) for x in zip(*self.hist, strict=True))
+        n = len(y0s)
+
+        def med_nis(log_lam: float) -> float:
+            r = np.exp(0.5 * log_lam)
+            y = y0s - r * gs
+            y = y - np.median(y, axis=0)  # the scatter, not a run of offsets (gate's)
+            S = As + r * Bs + r * r * Ds
+            nis = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
+            return float(np.median(nis)) * n / (n - 1)  # one centre fitted
+
+        if med_nis(0.0) <= target:
+            return 1.0
+        lo, hi = 0.0, self.log_max
+        if med_nis(hi) > target:
+            return float(np.exp(hi))
+        for _ in range(30):  # bisection in log lambda: the median NIS falls as lambda grows
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if med_nis(mid) > target else (lo, mid)
+        return float(np.exp(hi))
 
 
 #: The flag a result carries when its flow was scaled by ground truth (height_source=mocap).

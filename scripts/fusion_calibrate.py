@@ -213,7 +213,8 @@ def fuse_one(path: str, fusion: Mapping[str, Any], fpc: Mapping[str, float] | No
             "nees_v_mean", "nees_att_mean", "nees_p_median", "nees_v_median",
             "nees_att_median", "meas_nis_mean", "meas_nis_median", "meas_bias_nis",
             "meas_err_rms_mps", "meas_sigma_rms_mps", "meas_lag1_corr")
-    return {"log": log.name, "method": rec["method"], **{k: m.get(k) for k in keep}}
+    return {"log": log.name, "method": rec["method"], **{k: m.get(k) for k in keep},
+            "cam_scale_median": res.stats.get("cam_scale_median")}
 
 
 def _truth(res: Any, log: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -255,8 +256,10 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
     # the filter runs with its floor (without one it is overconfident, diverges, and its
     # gyro-bias and attitude estimates, which enter z, go wrong); the floor is then
     # taken out of the covariance again
+    # (and the covariance as reported: no innovation-based scale, which would fold the
+    # filter's innovations into what is calibrated against the truth)
     conf = {**READING_FILTER, **fusion, "cam_feature_corr": 0.0, "cam_time_corr": 0.0,
-            "cam_outlier_pull": False, "cam_median_gap": False}
+            "cam_outlier_pull": False, "cam_median_gap": False, "cam_adapt": False}
     floor = resolve_conf(log, conf)["cam_default_px" if drop_cov else "cam_floor_px"]
     res = run_backend(log, _adjusted(rec, fpc=None, drop_cov=drop_cov), conf)
     z_true, ok = _truth(res, log)

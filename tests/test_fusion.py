@@ -213,15 +213,17 @@ class FakeLog:
 
 
 def simulate(seed: int, *, duration_s: float = 4.0, sigma_cam: float = 0.05,
-             b_g_sigma: float = 0.005, b_a_sigma: float = 0.05) -> tuple[FakeLog, list]:
+             b_g_sigma: float = 0.005, b_a_sigma: float = 0.05,
+             spec: ImuSpec | None = None) -> tuple[FakeLog, list]:
     """A moving, rotating flight; truth integrated independently of the filter.
 
     IMU (1 kHz): the true signal plus white noise and bias random walks at the densities
-    of ImuSpec; range (40 Hz) plus N(0, sigma_m); camera (25 Hz): ground-truth planar
-    camera velocity plus N(0, sigma_cam), given as ``v_camera_mps``.
+    of ``spec`` (default ImuSpec, stated in the log's calib); range (40 Hz) plus
+    N(0, sigma_m); camera (25 Hz): ground-truth planar camera velocity plus
+    N(0, sigma_cam), given as ``v_camera_mps``.
     """
     rng = np.random.default_rng(seed)
-    spec = ImuSpec()
+    spec = spec or ImuSpec()
     dt = 1e-3
     n = int(duration_s / dt) + 200
     t = np.arange(n) * dt
@@ -292,9 +294,10 @@ def _nees9(res, gt: Trajectory) -> np.ndarray:
 
 
 def test_overconfident_filter_fails_the_nees_check():
-    # the same check must flag a filter told the camera is 10x better than it is
+    # the same check must flag a filter told the camera is 10x better than it is (and
+    # kept from scaling the camera by its innovations: tests/test_fusion_adapt.py)
     log, ms = simulate(0)
-    res = run_backend(log, ms, {**CONSISTENT, "sigma_cam_mps": 0.005})
+    res = run_backend(log, ms, {**CONSISTENT, "sigma_cam_mps": 0.005, "cam_adapt": False})
     assert _nees9(res, log.groundtruth)[5:].mean() > 2 * 9
 
 

@@ -185,7 +185,8 @@ PROP = {**CONSISTENT, "altitude": "range_cos_tilt", "derotation": "thesis",
 
 def test_nees_stays_in_band_when_the_noise_changes_mid_log():
     """The front-end's noise jumps 5x half-way; a filter fed the per-frame covariance
-    stays consistent in both halves, one told the first half's value does not."""
+    stays consistent in both halves, one told the first half's value does not (without
+    the adaptive scale, which catches most of it: tests/test_fusion_adapt.py)."""
     def step(k: int) -> float:
         return 0.3 if k < 75 else 1.5
 
@@ -193,7 +194,7 @@ def test_nees_stays_in_band_when_the_noise_changes_mid_log():
     for seed in range(3):
         for name, rep in (("tracks", None), ("stale", lambda k: 0.3)):
             log, ms = _disp_log(seed, step, reported_px_of_k=rep)
-            res = run_backend(log, ms, PROP)
+            res = run_backend(log, ms, {**PROP, "cam_adapt": rep is None})
             n = nees_per_sample(res.estimate, log.groundtruth, res.P)
             means[name].append([np.nanmean(n[10:75]), np.nanmean(n[95:])])
     good, stale = np.mean(means["tracks"], axis=0), np.mean(means["stale"], axis=0)
@@ -215,12 +216,21 @@ def test_gate_rejects_a_jump_counts_it_and_recovers():
     g = gate_metrics(st)
     assert g["n_cam_rejected"] == st["n_cam_rejected"]
     assert g["cam_reject_frac"] == pytest.approx(st["n_cam_rejected"] / (len(ms) - 1))
-    # garbage that scatters (a failing front-end) is not forced in: the filter coasts
+    # garbage that scatters (a failing front-end) is not forced in: with the reported
+    # covariance (cam_adapt off) the filter coasts; with the adaptive scale the scatter
+    # raises R and the garbage is down-weighted, not dropped, and does no harm
     junk = [m if k < 50 else Measurement(t_ns=m.t_ns, valid=True, v_camera_mps=np.asarray(
         m.v_camera_mps) + (-1.0) ** k * np.array([1.0, -1.0])) for k, m in enumerate(ms)]
-    coast = run_backend(log, junk, {**CONSISTENT, "gating": True, "gating_recover_n": 5})
+    gated = {**CONSISTENT, "gating": True, "gating_recover_n": 5}
+    coast = run_backend(log, junk, {**gated, "cam_adapt": False})
     assert coast.stats["n_cam_forced"] == 0 and coast.stats["n_cam_rejected"] > 40
-    assert evaluate(coast, log.groundtruth)["vel_rmse_mps"] < 0.2  # IMU dead reckoning, 2 s
+    coast_rmse = evaluate(coast, log.groundtruth)["vel_rmse_mps"]
+    assert coast_rmse < 0.2  # IMU dead reckoning, 2 s
+    weighted = run_backend(log, junk, gated)
+    assert weighted.stats["n_cam_forced"] == 0
+    assert weighted.stats["n_cam_rejected"] < coast.stats["n_cam_rejected"] / 2
+    assert np.nanmax(weighted.cam_scale) > 10
+    assert evaluate(weighted, log.groundtruth)["vel_rmse_mps"] <= coast_rmse
     off = run_backend(log, bad, {**CONSISTENT, "gating": False})
     assert off.stats["n_cam_rejected"] == 0 and off.stats["n_cam_forced"] == 0
     # a consistent filter's innovations: about 5 % outside their two-sided 95 % band
