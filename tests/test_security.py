@@ -391,3 +391,16 @@ def test_euroc_frame_names_stay_in_the_dataset(tmp_path: Path) -> None:
     csv.write_text("\n".join(lines) + "\n")
     with pytest.raises(LogError, match="image file name"):
         read_euroc(src)
+
+
+def test_a_scene_name_never_reads_a_file_outside_the_cache(tmp_path: Path) -> None:
+    """A manifest's ``scene:`` names the cached texture file: only known scenes do."""
+    import cv2
+
+    from bench.errors import DatasetError
+    from bench.synth.scenes import cached_scene_texture
+
+    (tmp_path / "cache" / "textures").mkdir(parents=True)
+    cv2.imwrite(str(tmp_path / "outside-8-v1.png"), np.full((8, 8), 7, np.uint8))
+    with pytest.raises(DatasetError, match="unknown scene"):
+        cached_scene_texture("../../outside", 8, cache_dir=tmp_path / "cache", version="1")

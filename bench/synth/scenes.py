@@ -210,6 +210,7 @@ def cached_scene_texture(name: str, size: int, *, cache_dir: Path | None = None,
 
     version = version or GENERATOR_VERSION
     folder = (cache_dir or cache_root()) / "textures"
+    split_of(name)  # a known scene, before its name names a cached file
     f = folder / f"{name}-{size}-v{version}.png"
     if f.is_file():
         img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
