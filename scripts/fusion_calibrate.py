@@ -5,7 +5,7 @@ and their measurements are stored; the fusion is then re-run from them as often 
 calibration or a before/after comparison needs (the same ``run_backend`` and
 ``evaluate`` as ``bench run``, so the numbers are the suite's)::
 
-    # 1. front-ends once per suite (measurements -> DIR/<suite>/<log>__<method>.pkl)
+    # 1. front-ends once per suite (measurements -> DIR/<suite>/<log>__<method>.npz)
     python scripts/fusion_calibrate.py measure --suite train --methods orb_lk,fpc,ours \\
         --out reports/fusion_meas
     # 2. the calibration (train only): prints the chosen values and the search
@@ -48,7 +48,6 @@ import argparse
 import dataclasses
 import json
 import math
-import pickle
 import sys
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -60,7 +59,10 @@ import numpy as np
 from bench.backend import run_backend
 from bench.estimator import Measurement
 from bench.logio import open_log
+from bench.measurements_io import decode, encode
 from bench.metrics import evaluate
+from bench.names import safe_component
+from bench.results import atomic_write_bytes
 
 TRACKED = ("orb_lk", "ours")
 
@@ -87,7 +89,7 @@ def measure(args: argparse.Namespace) -> int:
         paths = paths[::-1]
     from bench.machine import git_commit
 
-    out = Path(args.out) / suite_name(args.suite)
+    out = Path(args.out) / Path(suite_name(args.suite)).name  # a log folder: its name
     out.mkdir(parents=True, exist_ok=True)
     manifest = out / "manifest.json"  # what the stored measurements came from
     entry = {"commit": git_commit(), "methods": args.methods, "conf": args.conf or []}
@@ -105,7 +107,7 @@ def measure(args: argparse.Namespace) -> int:
         log = open_log(path)
         n = len(log) if args.max_frames is None else min(len(log), args.max_frames)
         for info in infos:
-            dest = out / f"{log.name}__{info.name}.pkl"
+            dest = out / safe_component(f"{log.name}__{info.name}.npz", f"{path}: log name")
             if dest.is_file() and not args.force:
                 continue
             conf = {**(FPC_STORED if info.name == "fpc" else {}),
@@ -114,17 +116,15 @@ def measure(args: argparse.Namespace) -> int:
             est.reset(log.calib.camera)
             ms = [_strip(est.process(fr)) for fr in log.iter_frames(stop=n)]
             est.close()
-            with open(dest.with_suffix(".tmp"), "wb") as f:
-                pickle.dump({"log": str(path), "method": info.name, "n_frames": n,
-                             "measurements": ms}, f, protocol=pickle.HIGHEST_PROTOCOL)
-            dest.with_suffix(".tmp").replace(dest)
+            # bench.measurements_io: no pickle, so a shared DIR cannot run code
+            atomic_write_bytes(dest, encode({"log": str(path), "method": info.name,
+                                             "n_frames": n, "measurements": ms}))
             print(f"{log.name} {info.name}: {n} frames", flush=True)
     return 0
 
 
 def _load(path: Path) -> dict[str, Any]:
-    with open(path, "rb") as f:
-        return pickle.load(f)
+    return decode(path.read_bytes(), str(path))
 
 
 #: fpc's configuration for a stored pass: every covariance piece at unit weight (in
@@ -311,7 +311,29 @@ def fuse_many(files: Sequence[Path], fusion: Mapping[str, Any], *,
 
 
 def _files(folder: Path, methods: Sequence[str]) -> list[Path]:
-    return sorted(p for p in folder.glob("*.pkl") if p.stem.split("__")[-1] in methods)
+    files = sorted(p for p in folder.glob("*.npz") if p.stem.split("__")[-1] in methods)
+    if not files and any(folder.glob("*.pkl")):
+        sys.exit(f"{folder}: measurements pickled by an older version of this script (not "
+                 "loaded: a pickle can run code); if the folder is yours, convert it once: "
+                 f"python scripts/fusion_calibrate.py convert {folder} --trust-pickles")
+    return files
+
+
+def convert(args: argparse.Namespace) -> int:
+    """An older version's pickled measurements (``*.pkl``) rewritten as ``.npz``."""
+    import pickle
+
+    if not args.trust_pickles:
+        sys.exit("loading a pickle runs its code: pass --trust-pickles for a folder you made")
+    n = 0
+    for p in sorted(Path(args.meas).glob("*.pkl")):
+        with open(p, "rb") as f:
+            rec = pickle.load(f)  # noqa: S301 - the user vouched for the folder
+        atomic_write_bytes(p.with_suffix(".npz"), encode(rec))
+        p.unlink()
+        n += 1
+    print(f"{n} converted in {args.meas}")
+    return 0
 
 
 #: Median of a chi-square with 2 dof: the per-frame NIS's expected median.
@@ -590,9 +612,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                            help="remove the methods' covariance (the default noise applies)")
     p = sub.add_parser("render", help="re-render a doc's fusion-* blocks from docs/data")
     p.add_argument("--doc", default="docs/backend.md")
+    p = sub.add_parser("convert", help="rewrite an older version's *.pkl measurements as .npz")
+    p.add_argument("meas", help="folder of stored measurements (DIR/<suite>)")
+    p.add_argument("--trust-pickles", action="store_true",
+                   help="required: the folder is yours (loading a pickle runs its code)")
     args = ap.parse_args(argv)
     return {"measure": measure, "calibrate": calibrate, "fuse": fuse,
-            "render": render_doc}[args.cmd](args)
+            "render": render_doc, "convert": convert}[args.cmd](args)
 
 
 if __name__ == "__main__":
