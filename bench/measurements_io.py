@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -81,7 +82,7 @@ def decode(data: bytes, where: str) -> dict[str, Any]:
     except MeasurementsError:
         raise
     except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, RecursionError,
-            UnicodeDecodeError) as exc:  # truncated, garbage, an object array, deep JSON
+            UnicodeDecodeError, TypeError) as exc:  # truncated, garbage, objects, a .npy
         raise MeasurementsError(f"{where}: unreadable measurements file "
                                 f"({type(exc).__name__}: {exc}); re-measure with "
                                 "`bench run ... --force`") from exc
@@ -97,8 +98,9 @@ def decode(data: bytes, where: str) -> dict[str, Any]:
                                     "numeric pool")
     try:
         rec = _Decoder(pools, where).value(doc.get("record"))
-    except RecursionError as exc:
-        raise MeasurementsError(f"{where}: record nested too deeply") from exc
+    except (RecursionError, ValueError, TypeError) as exc:  # nesting, reshape, bad keys
+        raise MeasurementsError(f"{where}: corrupt measurements file "
+                                f"({type(exc).__name__}: {exc})") from exc
     if not isinstance(rec, dict):
         raise MeasurementsError(f"{where}: the record is not a mapping")
     return rec
@@ -196,7 +198,7 @@ class _Decoder:
         if not (isinstance(i, int) and isinstance(off, int) and 0 <= i < len(self.pools)
                 and off >= 0 and all(isinstance(s, int) and s >= 0 for s in shape)):
             raise self._bad("a bad array reference")
-        n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+        n = math.prod(shape)  # Python ints: a hostile shape cannot overflow
         pool = self.pools[i]
         if off + n > len(pool):
             raise self._bad("an array reference past its pool")

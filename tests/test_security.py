@@ -404,3 +404,45 @@ def test_a_scene_name_never_reads_a_file_outside_the_cache(tmp_path: Path) -> No
     cv2.imwrite(str(tmp_path / "outside-8-v1.png"), np.full((8, 8), 7, np.uint8))
     with pytest.raises(DatasetError, match="unknown scene"):
         cached_scene_texture("../../outside", 8, cache_dir=tmp_path / "cache", version="1")
+
+
+def _npz(**arrays) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _doc(record, version=2) -> np.ndarray:
+    text = json.dumps({"schema": "ofbench-measurements", "version": version, "record": record})
+    return np.frombuffer(text.encode(), np.uint8)
+
+
+@pytest.mark.parametrize("data, match", [
+    (b"", "unreadable"),
+    (b"PK\x03\x04junk", "unreadable"),
+    (pickle.dumps({"a": 1}), "unreadable"),
+    (_npz(x=np.zeros(3)), "no 'record'"),
+    (_npz(record=_doc({}), x=np.zeros(1)), "unexpected members"),
+    (_npz(record=_doc({}), pool_0=np.array([None, 1], dtype=object)), "unreadable"),
+    (_npz(record=_doc({}, version=1)), "format 1, this version reads 2"),
+    (_npz(record=_doc({"a": {"$nd": [0, 0, [2**40, 2**40, 0]]}}), pool_0=np.zeros(3)),
+     "corrupt"),
+    (_npz(record=_doc({"a": {"$nd": [0, 2, [4]]}}), pool_0=np.zeros(3)), "past its pool"),
+    (_npz(record=_doc({"m": {"$measurement": {"t_ns": 1, "valid": True, "x": 1}}})),
+     "unknown measurement field 'x'"),
+    (_npz(record=_doc([1])), "not a mapping"),
+])
+def test_hostile_measurement_files_are_one_line_errors(data: bytes, match: str) -> None:
+    import io
+
+    from bench.measurements_io import MeasurementsError, decode
+
+    np.save(buf := io.BytesIO(), np.zeros(3))  # a plain .npy, too
+    for blob in (data, buf.getvalue()):
+        with pytest.raises(MeasurementsError, match=r"^F: ") as exc:
+            decode(blob, "F")
+        assert "\n" not in str(exc.value)
+    with pytest.raises(MeasurementsError, match=match):
+        decode(data, "F")
