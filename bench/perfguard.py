@@ -329,10 +329,12 @@ class Row:
 
 
 def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
-            threshold: float = DEFAULT_THRESHOLD, cpu: str = "") -> list[Row]:
+            threshold: float = DEFAULT_THRESHOLD, cpu: str = "", same_class: bool = False
+            ) -> list[Row]:
     """Rows for every benchmark in the run or the baseline, run order first. With the
     run's ``cpu`` model given and the baseline's recorded and different, nothing is
-    compared (norms do not carry across CPU models: :func:`select_baseline`).
+    compared (norms do not carry across CPU models: :func:`select_baseline`), unless the
+    baseline is of the run's CPU class (``same_class``, :func:`choose_baseline`).
 
     Raises:
         PerfError: threshold not > 1, or run and baseline use different reference ops.
@@ -347,7 +349,7 @@ def compare(current: dict[str, Combined], baseline: dict[str, Any], *,
     base: dict[str, dict[str, Any]] = baseline["benchmarks"]
     base_cpu = baseline_cpu(baseline)
     other_cpu = (f"baseline measured on {base_cpu}, this run on {cpu}"
-                 if cpu and base_cpu and cpu != base_cpu else "")
+                 if cpu and base_cpu and cpu != base_cpu and not same_class else "")
     rows = []
     for c in current.values():
         common = {"median_ms": c.median_s * 1e3, "iqr_ms": c.iqr_s * 1e3,
@@ -384,6 +386,50 @@ def cpu_of(machine_info: dict[str, Any]) -> str:
 def baseline_cpu(baseline: dict[str, Any]) -> str:
     runs = baseline.get("runs") or [{}]
     return cpu_of(runs[0].get("machine_info") or {})
+
+
+def cpu_class_of(machine_info: dict[str, Any]) -> str:
+    """The CPU class (:func:`bench.inference.hardware_class`) a run was measured on, as
+    ``benchmarks/conftest.py`` records it ('' if unrecorded)."""
+    return str((machine_info.get("ofbench") or {}).get("cpu_class") or "")
+
+
+def baseline_class(baseline: dict[str, Any], path: str | Path | None = None) -> str:
+    """A baseline's CPU class: recorded in its runs, else named by its file,
+    ``baseline-<class>.json`` ('' if neither)."""
+    runs = baseline.get("runs") or [{}]
+    cls = cpu_class_of(runs[0].get("machine_info") or {})
+    if cls or path is None:
+        return cls
+    stem = Path(path).stem
+    return stem.split("-", 1)[1] if stem.startswith("baseline-") and "_" in stem else ""
+
+
+def choose_baseline(path: str | Path, runs: Sequence[Run]) -> tuple[Path, str, str]:
+    """``(file, how, run class)``: the baseline for the runs' CPU class, ``how`` saying
+    which rule chose it.
+
+    First a file whose class is the runs' (``path`` or a sibling ``<stem>-*.json``), then
+    one measured on the runs' CPU model (:func:`select_baseline`), else ``path`` as the
+    fallback, whose rows :func:`compare` then marks "not compared" (norms do not carry
+    across CPU classes) so that a class without its own baseline never fails.
+    """
+    path = Path(path)
+    cls = cpu_class_of(runs[0].machine_info) if runs else ""
+    if cls:
+        for cand in [path, *sorted(path.parent.glob(f"{path.stem}-*.json"))]:
+            try:
+                if cand.is_file() and baseline_class(load_baseline(cand), cand) == cls:
+                    return cand, f"chosen by CPU class {cls}", cls
+            except PerfError:
+                continue
+    chosen = select_baseline(path, runs)
+    cpu = cpu_of(runs[0].machine_info) if runs else ""
+    if chosen.is_file() and cpu and baseline_cpu(load_baseline(chosen)) == cpu:
+        return chosen, f"chosen by CPU model {cpu}", cls
+    what = f"CPU class {cls or 'unrecorded'}"
+    return chosen, (f"fallback: no baseline for {what} beside {path.name}; its rows are "
+                    "not compared"), cls
 
 
 def select_baseline(path: str | Path, runs: Sequence[Run]) -> Path:

@@ -74,10 +74,13 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_benchmark_update_machine_info(config: pytest.Config,
                                          machine_info: dict[str, Any]) -> None:
+    from bench.inference import hardware_class
     from bench.machine import machine_info as ofbench_machine
 
     machine_info["ofbench"] = {**ofbench_machine(config.stash.get(THREADS_KEY, None)),
-                               "perf_mode": config.getoption("--perf-mode")}
+                               "perf_mode": config.getoption("--perf-mode"),
+                               # the baseline is chosen by it (bench perf compare)
+                               "cpu_class": hardware_class()}
 
 
 @dataclass(frozen=True)

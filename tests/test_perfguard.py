@@ -287,3 +287,46 @@ def test_baseline_of_the_runs_cpu_is_chosen_and_other_cpus_are_not_compared(
     slow = _with_cpu(_write_run(tmp_path / "s.json", [_bench(f"{M}[orb_lk]", 40e-3,
                                                              threads=1)]), "EPYC")
     assert main(["perf", "compare", str(slow), "--baseline", str(base)]) == perf_cmd.EXIT_REGRESSION
+
+
+def _with_class(path: Path, cpu: str, cls: str) -> Path:
+    doc = json.loads(path.read_text())
+    doc["machine_info"]["ofbench"].update({"cpu": cpu, "cpu_class": cls})
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_baseline_is_chosen_by_cpu_class_and_a_class_without_one_falls_back(
+        tmp_path, capsys) -> None:
+    """A baseline named baseline-<class>.json serves every CPU model of its class; a class
+    with none falls back to the given file, compares nothing, says so, and passes."""
+    base = tmp_path / "baseline.json"
+    xeon = _with_class(_write_run(tmp_path / "x.json", [_bench(f"{M}[orb_lk]", 10e-3,
+                                                               threads=1)]), "Xeon", "")
+    assert main(["perf", "update-baseline", str(xeon), "--baseline", str(base)]) == 0
+    zen4 = _with_cpu(_write_run(tmp_path / "z4.json", [_bench(f"{M}[orb_lk]", 20e-3,
+                                                              threads=1)]), "EPYC 9654")
+    amd = tmp_path / "baseline-amd_avx512_bf16.json"  # recorded on another model, no class
+    assert main(["perf", "update-baseline", str(zen4), "--baseline", str(amd)]) == 0
+    capsys.readouterr()
+    zen5 = _with_class(_write_run(tmp_path / "z5.json", [_bench(f"{M}[orb_lk]", 20e-3,
+                                                                threads=1)]),
+                       "EPYC 9B45", "amd_avx512_bf16")
+    path, how, cls = pg.choose_baseline(base, [pg.load_run(zen5)])
+    assert path == amd and "CPU class amd_avx512_bf16" in how and cls == "amd_avx512_bf16"
+    assert main(["perf", "compare", str(zen5), "--baseline", str(base)]) == 0
+    out = capsys.readouterr().out
+    assert "chosen by CPU class amd_avx512_bf16" in out and " ok" in out
+    slow = _with_class(_write_run(tmp_path / "s.json", [_bench(f"{M}[orb_lk]", 40e-3,
+                                                               threads=1)]),
+                       "EPYC 9B45", "amd_avx512_bf16")
+    assert main(["perf", "compare", str(slow), "--baseline", str(base)]) == \
+        perf_cmd.EXIT_REGRESSION  # compared across models of one class
+    capsys.readouterr()
+    amx = _with_class(_write_run(tmp_path / "a.json", [_bench(f"{M}[orb_lk]", 40e-3,
+                                                              threads=1)]),
+                      "Xeon Platinum 8480", "intel_amx")
+    assert main(["perf", "compare", str(amx), "--baseline", str(base)]) == 0
+    got = capsys.readouterr()
+    assert "fallback: no baseline for CPU class intel_amx" in got.out
+    assert "not compared" in got.out and "baseline-intel_amx.json" in got.err

@@ -64,17 +64,20 @@ def run_compare(args) -> int:
     from bench import perfguard as pg
 
     runs = [pg.load_run(p) for p in args.runs]
-    path = pg.select_baseline(args.baseline, runs)
+    path, how, cls = pg.choose_baseline(args.baseline, runs)
     baseline = pg.load_baseline(path)
     cpu = pg.cpu_of(runs[0].machine_info)
-    rows = pg.compare(pg.combine(runs), baseline, threshold=args.threshold, cpu=cpu)
-    print(format_context(runs, baseline) + f"\nbaseline file: {path}")
+    same_class = bool(cls) and pg.baseline_class(baseline, path) == cls
+    rows = pg.compare(pg.combine(runs), baseline, threshold=args.threshold, cpu=cpu,
+                      same_class=same_class)
+    print(format_context(runs, baseline) + f"\nbaseline file: {path} ({how})")
     print(format_table(rows, threshold=args.threshold))
-    if cpu and pg.baseline_cpu(baseline) not in ("", cpu):
-        print(f"bench perf: no baseline for {cpu} beside {args.baseline}: nothing compared "
-              f"(norms do not carry across CPU models); record one with `bench perf "
+    if cpu and pg.baseline_cpu(baseline) not in ("", cpu) and not same_class:
+        print(f"bench perf: no baseline for {cpu}" + (f" (CPU class {cls})" if cls else "")
+              + f" beside {args.baseline}: fell back to {path.name}, nothing compared "
+              f"(norms do not carry across CPU classes); record one with `bench perf "
               f"update-baseline RUN.json --baseline {args.baseline.parent}/"
-              f"{args.baseline.stem}-NAME.json`", file=sys.stderr)
+              f"{args.baseline.stem}-{cls or 'NAME'}.json`", file=sys.stderr)
     bad = pg.regressions(rows)
     if bad:
         print(f"bench perf: {len(bad)} regression(s) above x{args.threshold:.2f}: "
