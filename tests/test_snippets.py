@@ -32,6 +32,7 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "superpoint-scale": "python scripts/superpoint_scale.py --doc",
                     "distortion": "python scripts/distortion_table.py --doc",
                     "lk-shrink": "python scripts/lk_shrink.py --doc",
+                    "imu-fit": "python scripts/fit_imu.py --doc docs/synthetic.md",
                     **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "
                        "docs/backend.md" for n in ("calibration", "train", "train-v03",
                                                    "train-logs", "default-v02",

@@ -134,6 +134,28 @@ def test_in_flight_log_states_its_spec(tmp_path: Path, monkeypatch: pytest.Monke
     from bench.synth.generate import spec_from_meta
 
     assert spec_from_meta(log.meta) == spec
+    # The profile changes the IMU only: the same seed renders the same frames.
+    ds = open_log(generate_log(spec.with_(imu_profile="datasheet"), tmp_path / "ds"))
+    assert (tmp_path / "ds/frames.csv").read_bytes() == (tmp_path / "log/frames.csv").read_bytes()
+    assert np.array_equal(ds.read_image(3), log.read_image(3))
+    assert ds.calib.imu == ImuSpec() and len(ds.imu.t_ns) > 4 * len(log.imu.t_ns)
+
+
+def test_imu_fit_block_is_the_package_file_rendered() -> None:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import fit_imu
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    from bench.report.snippet import blocks
+
+    text = {b.name: b.text for b in blocks(ROOT / "docs/synthetic.md")}["imu-fit"]
+    profiles = json.loads((ROOT / "bench/synth/imu_profiles.json").read_text())
+    assert text == fit_imu.render_doc(profiles)
+    fit = profiles["in_flight"]["fit"]
+    ratio = np.r_[fit["synthetic_spread"]["gyro_radps"], fit["synthetic_spread"]["accel_mps2"]] \
+        / np.r_[fit["real_spread"]["gyro_radps"], fit["real_spread"]["accel_mps2"]]
+    assert np.all(np.abs(ratio - 1) <= 0.2)  # the target, as stored
 
 
 @pytest.mark.skipif(not EUROC.is_dir(), reason=f"{EUROC} absent (real EuRoC V1_01 data)")

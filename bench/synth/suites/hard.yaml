@@ -10,6 +10,7 @@
 name: hard
 description: aggressive 1.0/1.5 m/s x 30/60/120 Hz over eval scenes with clutter, person shadow, moving object, AE jumps, 4 s each
 defaults:
+  imu_profile: datasheet  # or in_flight (docs/synthetic.md, "The in-flight IMU")
   scene: gravel
   lighting: normal
   seed: 1301  # one seed for the matrix: same boxes, person, robot, AE jumps and noise draws

@@ -4,6 +4,7 @@
 name: phenomena
 description: line2d 0.5 m/s over gravel, clean and with each phenomenon alone, 8 s each
 defaults:
+  imu_profile: datasheet  # or in_flight (docs/synthetic.md, "The in-flight IMU")
   scene: gravel
   lighting: normal
   flicker_depth: 0.15

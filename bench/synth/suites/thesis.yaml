@@ -4,6 +4,7 @@
 name: thesis
 description: 4 trajectories x 3 speeds (0.3/0.5/0.7 m/s) x 2 lighting (normal/low), 15 s each
 defaults:
+  imu_profile: datasheet  # or in_flight (docs/synthetic.md, "The in-flight IMU")
   phenomena: [shadow, flicker]
   flicker_depth: 0.05
   motion: {duration_s: 15.0, altitude_m: 1.0}

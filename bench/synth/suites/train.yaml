@@ -6,6 +6,7 @@
 name: train
 description: 18 flights over the training scenes, mixed motion (0.3-1.5 m/s), light, rate and phenomena, 6 s each
 defaults:
+  imu_profile: datasheet  # or in_flight (docs/synthetic.md, "The in-flight IMU")
   motion: {duration_s: 6.0, altitude_m: 1.0, hover_s: 0.3, ramp_s: 1.0}
   camera: {width: 640, height: 400, fx: 525.0, fy: 525.0, cx: 320.0, cy: 200.0, rate_hz: 30.0}
 matrix:
