@@ -193,9 +193,10 @@ class ResultStore:
         if not p.is_file():
             return None
         try:
-            return json.loads(p.read_text())
-        except ValueError:
+            r = json.loads(p.read_text())
+        except (OSError, ValueError):
             return None  # a torn file cannot exist (atomic writes) but never trust it
+        return r if result_problem(r) is None else None  # computed again, then replaced
 
     def put(self, key: str, result: Mapping[str, Any],
             series: Mapping[str, np.ndarray] | None = None) -> None:

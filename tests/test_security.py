@@ -446,3 +446,15 @@ def test_hostile_measurement_files_are_one_line_errors(data: bytes, match: str) 
         assert "\n" not in str(exc.value)
     with pytest.raises(MeasurementsError, match=match):
         decode(data, "F")
+
+
+def test_a_stored_result_that_is_not_a_result_is_computed_again(tmp_path: Path) -> None:
+    log = make_tiny_log(tmp_path, n_frames=6)
+    run = tmp_path / "run"
+    argv = ["run", "--suite", str(log), "--out", str(run), *FAST]
+    assert main(argv) == 0
+    for p in (run / "results").glob("*.json"):
+        p.write_text("[1, 2]")
+    assert main(argv) == 0
+    (r,) = [json.loads(p.read_text()) for p in (run / "results").glob("*.json")]
+    assert r["status"] == "ok"
