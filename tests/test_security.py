@@ -260,6 +260,10 @@ def test_trusted_old_pickles_load_and_convert_to_identical_results(tmp_path: Pat
     assert main(["refuse", str(run), "--out", str(tmp_path / "no"), *setting]) == 1
     assert main(["refuse", str(run), "--out", str(tmp_path / "trusted"), *setting,
                  "--trust-pickles"]) == 0
+    capsys.readouterr()
+    assert main(["run", "--suite", str(log), "--out", str(run), *FAST, "--set",
+                 "fusion.cam_floor_px=0.8", "--trust-pickles"]) == 0
+    assert "1 re-fused from stored measurements" in capsys.readouterr().err
     assert main(["convert-measurements", str(run)]) == 1  # the flag is required
     assert main(["convert-measurements", str(run), "--trust-pickles"]) == 0
     assert not list((run / "measurements").glob("*.pkl"))
