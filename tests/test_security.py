@@ -7,8 +7,9 @@ each test fails on the code before the fix (39a97d7: the marker appears, the vic
 deleted or a file lands outside ``--out``) and passes now.
 
 The ``test_hole*`` tests use only ``bench.cli.main``, the trainers' entry points and
-files, so the same file runs against an old checkout (``-k hole``; docs/security.md has
-the command); the others test what the fix added.
+files, so the same file runs against an old checkout (``-k hole``:
+``scripts/security_regressions.py`` runs them there and here); ``test_hole_extra_*`` are
+holes found beside the six; the other tests cover what the fix added.
 """
 
 from __future__ import annotations
@@ -346,7 +347,7 @@ def test_safe_child_refuses_a_link_out_of_its_folder(tmp_path: Path) -> None:
         safe_child(tmp_path / "cache", "log", "w")
 
 
-def test_a_result_key_is_one_file_name(tmp_path: Path, capsys) -> None:
+def test_hole_extra_a_result_key_is_one_file_name(tmp_path: Path, capsys) -> None:
     """A foreign result's key or mkey names files in the run folder: `../x` is refused."""
     log = make_tiny_log(tmp_path, n_frames=6)
     run = tmp_path / "run"
@@ -360,7 +361,7 @@ def test_a_result_key_is_one_file_name(tmp_path: Path, capsys) -> None:
     assert "cannot name a file or folder" in capsys.readouterr().err
 
 
-def test_a_log_replaces_only_a_log(tmp_path: Path) -> None:
+def test_hole_extra_a_log_replaces_only_a_log(tmp_path: Path) -> None:
     """Writing a log over an existing folder that is not a log (a mistyped `bench import`
     destination) is refused; the folder is left as it was."""
     from bench.errors import LogError
@@ -377,7 +378,7 @@ def test_a_log_replaces_only_a_log(tmp_path: Path) -> None:
     assert len((tmp_path / "log" / "frames.csv").read_text().splitlines()) == 5
 
 
-def test_euroc_frame_names_stay_in_the_dataset(tmp_path: Path) -> None:
+def test_hole_extra_euroc_frame_names_stay_in_the_dataset(tmp_path: Path) -> None:
     """EuRoC's cam0/data.csv names image files: a name that climbs out of data/ is refused
     (the import would copy a file from elsewhere into a log meant to be shared)."""
     import shutil
@@ -397,7 +398,7 @@ def test_euroc_frame_names_stay_in_the_dataset(tmp_path: Path) -> None:
         read_euroc(src)
 
 
-def test_a_scene_name_never_reads_a_file_outside_the_cache(tmp_path: Path) -> None:
+def test_hole_extra_scene_name_never_reads_outside_the_cache(tmp_path: Path) -> None:
     """A manifest's ``scene:`` names the cached texture file: only known scenes do."""
     import cv2
 
@@ -452,7 +453,7 @@ def test_hostile_measurement_files_are_one_line_errors(data: bytes, match: str) 
         decode(data, "F")
 
 
-def test_a_stored_result_that_is_not_a_result_is_computed_again(tmp_path: Path) -> None:
+def test_hole_extra_a_stored_non_result_is_computed_again(tmp_path: Path) -> None:
     log = make_tiny_log(tmp_path, n_frames=6)
     run = tmp_path / "run"
     argv = ["run", "--suite", str(log), "--out", str(run), *FAST]
