@@ -1,9 +1,9 @@
 """Suites: named sets of logs, generated on first use and cached.
 
-A suite is a manifest ``datasets/suites/<name>.yaml`` that expands to
+A suite is a manifest ``bench/synth/suites/<name>.yaml`` (package data) that expands to
 :class:`~bench.synth.generate.FlightSpec` s. Each log is cached under
-``datasets/cache/<suite>/<log>/`` and reused only while the cache key in its
-``meta.json`` (hash of generator version + every parameter) matches.
+``<cache>/<suite>/<log>/`` (:func:`bench.synth.cache_root`) and reused only while the
+cache key in its ``meta.json`` (hash of generator version + every parameter) matches.
 
 Wherever a suite name is accepted, a path to a user's own manifest (``*.yaml``) is too;
 its logs are cached under ``<cache>/<stem>-<hash of its path>/``. The environment variable
@@ -12,7 +12,10 @@ its logs are cached under ``<cache>/<stem>-<hash of its path>/``. The environmen
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import fcntl
+import functools
 import hashlib
 import itertools
 import json
@@ -31,7 +34,9 @@ from bench.config import load_yaml
 from bench.errors import DatasetError
 from bench.names import safe_child, safe_component
 
-MANIFEST_DIR = Path(__file__).resolve().parents[1] / "datasets" / "suites"
+#: The built-in manifests: package data of :mod:`bench.synth` (in a wheel too).
+MANIFEST_PACKAGE = "bench.synth"
+MANIFEST_SUBDIR = "suites"
 #: Files of a log folder besides meta.json (a folder with them but no meta.json is a
 #: broken log, not an empty suite folder).
 _LOG_FILES = ("calib.json", "frames.csv", "imu.csv", "range.csv", "groundtruth.csv")
@@ -53,8 +58,23 @@ class SuiteInfo:
         return all(self.generated)
 
 
+_resources = contextlib.ExitStack()
+atexit.register(_resources.close)
+
+
+@functools.lru_cache(maxsize=1)
+def builtin_manifest_dir() -> Path:
+    """The folder of the built-in manifests, through importlib.resources (a real folder
+    of an installed or checked-out package; extracted once from a zipped one)."""
+    from importlib.resources import as_file, files
+
+    return _resources.enter_context(as_file(files(MANIFEST_PACKAGE) / MANIFEST_SUBDIR))
+
+
 def manifest_dir() -> Path:
-    return Path(os.environ.get("OFBENCH_SUITES", MANIFEST_DIR))
+    """``$OFBENCH_SUITES`` (it replaces the built-in folder) or the built-in manifests."""
+    env = os.environ.get("OFBENCH_SUITES")
+    return Path(env) if env else builtin_manifest_dir()
 
 
 def _manifests() -> dict[str, Path]:
@@ -268,9 +288,21 @@ def _precheck(name: str, specs: Sequence[Any]) -> None:
             raise DatasetError(f"suite {suite_name(name)}, log {spec.name}: {exc}") from None
 
 
+def _only(name: str, specs: list, only: Sequence[str] | None) -> list:
+    """The specs named in ``only`` (all when None); an unknown name is a DatasetError."""
+    if only is None:
+        return specs
+    names = [s.name for s in specs]
+    unknown = [n for n in only if n not in names]
+    if unknown:
+        raise DatasetError(f"suite {suite_name(name)} has no log '{unknown[0]}' (it has: "
+                           f"{', '.join(names)})")
+    return [s for s in specs if s.name in set(only)]
+
+
 def build_suite(name: str, *, force: bool = False, progress: bool = True,
                 generate_many: Callable[[Sequence[tuple[Any, Path]]], None] | None = None,
-                ) -> list[Path]:
+                only: Sequence[str] | None = None) -> list[Path]:
     """Generate every missing or stale log of suite ``name``; return all log folders.
 
     ``generate_many([(spec, folder), ...])`` writes the missing logs elsewhere (e.g.
@@ -279,7 +311,7 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True,
     """
     from bench.synth.generate import generate_log
 
-    specs = suite_specs(name)
+    specs = _only(name, suite_specs(name), only)
     folder = suite_folder(name)
     out: list[Path] = []
     with _lock(folder, verbose=progress):
@@ -319,7 +351,8 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True,
     return out
 
 
-def suite_logs(spec: str, *, generate: bool = True, progress: bool = True) -> list[Path]:
+def suite_logs(spec: str, *, generate: bool = True, progress: bool = True,
+               only: Sequence[str] | None = None) -> list[Path]:
     """Log folders of a suite name, a manifest path, one log folder, or a folder of logs.
 
     Suites are generated on first use (``generate=True``) and cached.
@@ -342,6 +375,13 @@ def suite_logs(spec: str, *, generate: bool = True, progress: bool = True) -> li
             hint = (f"; {', '.join(broken[:3])} lack meta.json" if broken else "")
             raise DatasetError(f"{p}: neither a log folder (no meta.json) nor a folder of log "
                                f"folders{hint}")
+        if only is not None:
+            by_name = {c.name: c for c in logs}
+            unknown = [n for n in only if n not in by_name]
+            if unknown:
+                raise DatasetError(f"{p} has no log '{unknown[0]}' (it has: "
+                                   f"{', '.join(by_name)})")
+            logs = [c for c in logs if c.name in set(only)]
         return logs
     if p.is_file() and not is_manifest_path(spec):
         raise DatasetError(f"{p}: is a file, not a log folder (or a suite manifest .yaml)")
@@ -350,8 +390,8 @@ def suite_logs(spec: str, *, generate: bool = True, progress: bool = True) -> li
             raise DatasetError(f"{spec}: no such log folder")
         _load_manifest(spec)  # raises with the list of known suites
     if generate:
-        return build_suite(spec, progress=progress)
-    specs = suite_specs(spec)
+        return build_suite(spec, progress=progress, only=only)
+    specs = _only(spec, suite_specs(spec), only)
     folder = suite_folder(spec)
     stale = [s.name for s in specs if _cached_key(folder / s.name) != s.key()]
     if stale:

@@ -907,3 +907,11 @@ def _(ctx):
       "must be a lower-case Python identifier")
 def _(ctx):
     return ["new-method", "MyFlow", "--dir", str(ctx.tmp)]
+
+
+@case("--logs naming no log of the suite", "new", "error", "has no log 'nosuch' (it has: a, b)")
+def _(ctx):
+    _log(ctx, "a")
+    _log(ctx, "b")
+    return ["run", "--suite", str(ctx.tmp), "--logs", "nosuch", "--out", str(ctx.tmp / "out"),
+            *FAST]

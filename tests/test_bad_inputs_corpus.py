@@ -49,3 +49,11 @@ def test_a_log_that_breaks_while_opening_fails_alone(tmp_path, shared) -> None:
     assert outcome.code == 3
     table = pd.read_csv(tmp_path / "out" / "results.csv")
     assert dict(zip(table["log"], table["status"], strict=True)) == {"a": "failed", "b": "ok"}
+
+
+def test_the_docs_table_has_every_case() -> None:
+    """docs/bad_inputs.md is regenerated when a case is added (scripts/bad_inputs_table.py)."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "bad_inputs.md").read_text()
+    rows = {ln.split(" | ")[0].removeprefix("| ") for ln in doc.splitlines()
+            if ln.startswith("| ") and not ln.startswith("| case |")}
+    assert rows == {c.id for c in CASES}

@@ -25,6 +25,9 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "tau": "python -m methods.ours.trace --doc",
                     "cost": "python scripts/time_cost.py --doc",
+                    "cost-amd_avx512_bf16": "python scripts/time_cost.py --store",
+                    "acceptance": "python scripts/accept_backends.py --doc docs/benchmarks.md",
+                    "rss": "python scripts/peak_rss.py --doc docs/benchmarks.md",
                     "lk-at-speed": "python scripts/lk_at_speed.py --doc",
                     "lk-at-speed-default": "python scripts/lk_at_speed.py --doc",
                     "baseline-overhead": "python scripts/time_baselines.py --doc",
@@ -33,6 +36,8 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "distortion": "python scripts/distortion_table.py --doc",
                     "lk-shrink": "python scripts/lk_shrink.py --doc",
                     "imu-fit": "python scripts/fit_imu.py --doc docs/synthetic.md",
+                    "bad-inputs": "python scripts/bad_inputs_table.py --before CHECKOUT "
+                    "--write docs/bad_inputs.md",
                     **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "
                        "docs/backend.md" for n in ("calibration", "train", "train-v03",
                                                    "train-logs", "default-v02",

@@ -27,6 +27,9 @@ def add_parser(sub) -> None:
     p.add_argument("--suite", action="append", default=None, metavar="NAME|PATH",
                    help="suite name (default, thesis, train) or a log folder / folder of logs "
                    "(repeatable; default: default)")
+    p.add_argument("--logs", default=None, metavar="A,B",
+                   help="only these logs of the suite (by name; only they are generated): "
+                   "a short run, e.g. --logs line1d_0.5mps_normal --max-frames 30")
     p.add_argument("--out", type=Path, default=None,
                    help="run directory (default: reports/<suite>)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -120,6 +123,7 @@ def run(args) -> int:
     pinned = pin_threads(threads)  # before any method imports torch / onnxruntime
 
     from bench import config
+    from bench.errors import DatasetError
     from bench.registry import resolve
     from bench.results import ResultStore
     from bench.runner import RunOptions, check_methods, check_overrides
@@ -132,9 +136,12 @@ def run(args) -> int:
     check_methods(methods)
     check_overrides(overrides, methods)  # before a suite is generated or a frame is run
     suites = args.suite or ["default"]
+    only = None if args.logs is None else [n.strip() for n in args.logs.split(",") if n.strip()]
+    if only is not None and not only:
+        raise DatasetError("--logs is empty")
     logs: list[Path] = []
     for spec in suites:
-        found = suite_logs(spec, generate=True, progress=not args.no_progress)
+        found = suite_logs(spec, generate=True, progress=not args.no_progress, only=only)
         _check_log_names(found)
         logs.extend(found)
     out = args.out or Path("reports") / (_slug(suites) + ("-realtime" if args.realtime else ""))

@@ -16,9 +16,22 @@ from pathlib import Path
 GENERATOR_VERSION = "1.1"
 
 
+def checkout_root() -> Path | None:
+    """The source checkout this package runs from (editable install, ``pythonpath``), or
+    None for an installed wheel."""
+    root = Path(__file__).resolve().parents[2]
+    return root if (root / "pyproject.toml").is_file() else None
+
+
 def cache_root() -> Path:
-    """Where suites and textures are cached: ``$OFBENCH_CACHE`` or ``<repo>/datasets/cache``."""
+    """Where suites and textures are cached: ``$OFBENCH_CACHE``; in a checkout its
+    ``datasets/cache``; else the user cache folder (``~/.cache/ofbench`` on Linux)."""
     env = os.environ.get("OFBENCH_CACHE")
     if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2] / "datasets" / "cache"
+        return Path(env).expanduser()
+    root = checkout_root()
+    if root is not None:
+        return root / "datasets" / "cache"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("ofbench", appauthor=False))
