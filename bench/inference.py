@@ -13,6 +13,8 @@ name               precision  runtime
 ``onnx``           f32        ONNX Runtime, CPU execution provider
 ``openvino``       f32        OpenVINO CPU plugin (``pip install ofbench[openvino]``)
 ``openvino_bf16``  bf16       OpenVINO with ``INFERENCE_PRECISION_HINT=bf16``
+``onnx_int8``      int8       ONNX Runtime on the statically quantised model
+``openvino_int8``  int8       OpenVINO on the same quantised (QDQ) model
 =================  =========  ====================================================
 
 A reduced-precision backend is offered only where :func:`capabilities` allows it: the one
@@ -21,11 +23,14 @@ oneDNN and OpenVINO's ``OPTIMIZATION_CAPABILITIES``, masked by a simulated CPU c
 (``OFBENCH_CPU_CLASS``, :data:`CPU_CLASSES`) so that tests and CI can run any machine as a
 smaller class. Elsewhere it is reported unavailable and skipped, never silently run in f32
 under a bf16 name. A missing optional runtime (openvino) is skipped the same way. int8
-needs a calibrated, quantised model (NNCF), which the suite does not ship: not offered.
+is offered where the CPU has VNNI or AMX and the network's spec names calibration data
+(:func:`quantized_onnx`: ONNX Runtime static quantisation, cached per weights).
 
 The agreement check is the caller's (:class:`Agreement`): the patch CNN compares kept
 sets at its operating thresholds, SuperPoint its top-k keypoints. Reduced precision is
-accepted only when it passes. :func:`choose_backend` times the candidates interleaved,
+accepted only when it passes and, under ``auto`` with ``require_pipeline``, when the
+stored pipeline check (:data:`ACCEPTANCE_FILE`, ``scripts/accept_backends.py``) accepted
+it for these weights on this CPU class. :func:`choose_backend` times the candidates interleaved,
 round by round, on the caller's input and keeps the fastest that passes; its report
 (backend, precision, threads, agreement figures, every candidate's time, the reason)
 goes into the estimator's ``identity()`` and so into every result.
@@ -42,7 +47,8 @@ import logging
 import os
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections import OrderedDict
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -563,6 +569,16 @@ class Choice:
     report: dict[str, Any]
 
 
+#: Choices reused within a process (:func:`choose_backend`'s ``cache_key``), oldest first.
+_CHOICES: OrderedDict[Hashable, Choice] = OrderedDict()
+MAX_CHOICES = 4
+
+
+def clear_choices() -> None:
+    """Forget the reused choices (their runtimes are freed once no estimator holds them)."""
+    _CHOICES.clear()
+
+
 def _copy(outs: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
     return tuple(np.array(o, np.float32, copy=True) for o in outs)
 
@@ -627,7 +643,8 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
                    threads: int = 0, repeats: int = 5, onnx_beside: str | Path | None = None,
                    fallback: str = "torch",
                    reference: Sequence[tuple[np.ndarray, ...]] | None = None,
-                   require_pipeline: bool = False) -> Choice:
+                   require_pipeline: bool = False, cache_key: Hashable | None = None
+                   ) -> Choice:
     """The backend to run ``spec`` with, and why.
 
     Args:
@@ -643,11 +660,25 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
         require_pipeline: ``auto`` takes a reduced-precision candidate only if the stored
             pipeline check accepted it too (:func:`pipeline_verdict`); it is not even
             built otherwise. A forced backend runs either way, its verdict reported.
+        cache_key: what else determines the caller's ``agreement`` (None: no reuse). With
+            it, a choice with the same weights, arguments, CPU class and verdicts is made
+            once per process and its backend shared (:data:`MAX_CHOICES` kept): a run's
+            next log reuses the compiled runtime instead of building every candidate again.
 
     Raises:
         InferenceError: a forced backend is unavailable or disagrees.
     """
     n = resolve_threads(threads)
+    key = None
+    if cache_key is not None:
+        stamp = ACCEPTANCE_FILE.stat().st_mtime_ns if ACCEPTANCE_FILE.is_file() else 0
+        key = (cache_key, spec.name, state_sha256(spec.module), spec.static_shape, prefer,
+               tuple(candidates), n, fallback, require_pipeline, str(onnx_beside),
+               cpu_class(), str(CACHE_DIR), str(ACCEPTANCE_FILE), stamp)
+        hit = _CHOICES.get(key)
+        if hit is not None:
+            _CHOICES.move_to_end(key)
+            return Choice(hit.backend, {**hit.report, "backend_reused": True})
     ref = make_backend(spec, "torch", threads=n)
     ref_out = list(reference) if reference is not None else [_copy(ref(p)) for p in probes]
     names = list(candidates) if prefer == "auto" else [prefer]
@@ -698,4 +729,8 @@ def choose_backend(spec: NetSpec, prefer: str, *, candidates: Sequence[str],
            # the class (simulated or this CPU's) and weights the verdicts are looked up for
            "cpu_class": hardware_class(), "net": spec.name,
            "net_sha256": state_sha256(spec.module)[:16]}
+    if key is not None:
+        _CHOICES[key] = Choice(chosen, out)
+        while len(_CHOICES) > MAX_CHOICES:  # the oldest runtime is released
+            _CHOICES.popitem(last=False)
     return Choice(chosen, out)

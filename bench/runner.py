@@ -8,6 +8,7 @@ them. Each result is written atomically as soon as it exists.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.util
 import logging
@@ -516,50 +517,73 @@ def _finish_jobs(jobs: list[_Job], log: FlightLog, fconf: Mapping[str, Any], opt
                  summary: RunSummary, *,
                  keep: Callable[[_Job, Mapping[str, Any]], None] | None = None) -> None:
     """Fuse, evaluate and store every job of a pass (``keep``: store each fresh pass's
-    measurements first); close the estimators.
+    measurements first); close each estimator and drop each job's measurements once its
+    result is stored, then hand the freed heap back to the OS (:func:`release_memory`).
 
     A job with ``stored`` measurements is fused again from them: its result keeps the
     front-end pass's identity, machine and timing, and names the run that fused it in
     ``fused_by``.
     """
     for job in jobs:
-        res = res_of(job)
-        if job.stored is not None:
-            job.measurements = job.stored["measurements"]
-            job.times_ns = job.stored["times_ns"]
-            res["method"]["identity"] = job.stored["identity"]
-            res["machine"] = job.stored["machine"]
-        else:
-            res["method"]["identity"] = safe_identity(job.est)
-            if keep is not None and job.error is None and job.measurements:
-                try:
-                    keep(job, res)
-                except (OSError, MeasurementsError) as exc:  # a cache; the result is kept
-                    log_.warning("measurements of %s not stored: %s", job.info.name, exc)
-        res["fused_by"] = {k: opts.machine.get(k) for k in ("git_commit", "date", "host")}
-        if job.mkey:
-            res["mkey"] = job.mkey  # the stored measurements it was fused from
-        if job.count_source is not None:
-            res["method"]["count_source"] = {"method": job.count_source[0],
-                                             "key": job.count_source[1]}
-        if job.error is not None:
-            emit(job.key, {**res, "status": "failed", "error": job.error})
-            continue
         try:
-            result, series = _evaluate(job, log, fconf, opts)
-        except Exception as exc:  # a back-end failure on one method is recorded
-            log_.debug("back-end failed", exc_info=True)
-            emit(job.key, {**res, "status": "failed",
-                           "error": f"back-end: {type(exc).__name__}: {exc}"})
-            continue
-        emit(job.key, {**res, **result, "status": "ok"}, series)
-        if job.stored is not None:
-            summary.refused += 1
-        else:
-            summary.computed += 1
-    for job in jobs:
-        if job.est is not None:
-            job.est.close()
+            res = res_of(job)
+            if job.stored is not None:
+                job.measurements = job.stored["measurements"]
+                job.times_ns = job.stored["times_ns"]
+                res["method"]["identity"] = job.stored["identity"]
+                res["machine"] = job.stored["machine"]
+            else:
+                res["method"]["identity"] = safe_identity(job.est)
+                if keep is not None and job.error is None and job.measurements:
+                    try:
+                        keep(job, res)
+                    except (OSError, MeasurementsError) as exc:  # a cache; the result is kept
+                        log_.warning("measurements of %s not stored: %s", job.info.name, exc)
+            res["fused_by"] = {k: opts.machine.get(k) for k in ("git_commit", "date", "host")}
+            if job.mkey:
+                res["mkey"] = job.mkey  # the stored measurements it was fused from
+            if job.count_source is not None:
+                res["method"]["count_source"] = {"method": job.count_source[0],
+                                                 "key": job.count_source[1]}
+            if job.error is not None:
+                emit(job.key, {**res, "status": "failed", "error": job.error})
+                continue
+            try:
+                result, series = _evaluate(job, log, fconf, opts)
+            except Exception as exc:  # a back-end failure on one method is recorded
+                log_.debug("back-end failed", exc_info=True)
+                emit(job.key, {**res, "status": "failed",
+                               "error": f"back-end: {type(exc).__name__}: {exc}"})
+                continue
+            emit(job.key, {**res, **result, "status": "ok"}, series)
+            if job.stored is not None:
+                summary.refused += 1
+            else:
+                summary.computed += 1
+        finally:  # what a finished job no longer needs: its estimator (runtimes),
+            _release(job)  # its measurements (stored already)
+
+    release_memory()
+
+
+def _release(job: _Job) -> None:
+    if job.est is not None:
+        job.est.close()
+        job.est = None
+    job.measurements, job.times_ns, job.stored = [], [], None
+
+
+def release_memory() -> None:
+    """Collect garbage and return the freed heap to the OS (glibc ``malloc_trim``): the
+    runtimes and per-frame arrays of a finished pass leave holes in the heap that the next
+    log's pass would otherwise add to, not reuse."""
+    import contextlib
+    import ctypes
+    import gc
+
+    gc.collect()
+    with contextlib.suppress(OSError, AttributeError):  # not glibc: the collector's work only
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
 def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
@@ -603,15 +627,23 @@ def _log_pass(log: FlightLog, n_frames: int, jobs: list[_Job], opts: RunOptions,
                       desc=f"{log.name} [{names}] trial {trial}")
     clock = time.perf_counter_ns
     try:
-        _time_frames(frames, active, clock)
+        _time_frames(frames, active, clock, extras_from=n_frames // 2)
     except LogError as exc:  # a frame that does not decode: every job still running fails
         for job in active:
             if job.error is None:
                 job.error = f"decode: {exc}"
 
 
-def _time_frames(frames: Any, active: list[_Job], clock: Callable[[], int]) -> None:
-    """Feed each frame to every active job, timing ``process`` alone."""
+def _time_frames(frames: Any, active: list[_Job], clock: Callable[[], int], *,
+                 extras_from: int = 0) -> None:
+    """Feed each frame to every active job, timing ``process`` alone.
+
+    A measurement's ``extras`` (all candidates: figures) are kept on one frame only, the
+    first from ``extras_from`` on that has candidates (:func:`_candidate_frame`, what the
+    series and the stored measurements keep), and dropped on the others as they come:
+    held for every frame they grew with the log's length.
+    """
+    kept: set[int] = set()  # jobs whose candidate frame is kept
     for frame in frames:
         for job in active:
             if job.error is not None:
@@ -631,6 +663,12 @@ def _time_frames(frames: Any, active: list[_Job], clock: Callable[[], int]) -> N
                 job.error = (f"frame {frame.index}: {job.info.target or job.info.name} broke "
                              f"the Measurement contract: {bad}")
                 continue
+            if m.extras:
+                if (id(job) not in kept and len(job.measurements) >= extras_from
+                        and "candidates_px" in m.extras):
+                    kept.add(id(job))
+                else:
+                    m = dataclasses.replace(m, extras={})
             job.measurements.append(m)
             job.times_ns.append(t1 - t0)
 

@@ -133,6 +133,36 @@ def _median(xs: list[float]) -> float | None:
     return round(xs[len(xs) // 2], 3) if xs else None
 
 
+def render(store: dict) -> str:
+    """The acceptance table (Markdown) of a verdict file, every class it holds."""
+    out = ["| net / backend | CPU class (CPU) | agreement | raw velocity RMSE f32 -> "
+           "backend, mm/s | change | tolerance (f32 trial std; SE floor) | verdict | "
+           "median ms/frame f32 -> backend |", "|---|---|---|---|---|---|---|---|"]
+    for key, v in sorted(store.get("verdicts", {}).items()):
+        net, backend, cls = key.split("/")
+        p, ag = v["pipeline"], v["agreement"]
+        fig = next((f"{k} {x:.4f}" for k, x in ag.items() if k != "ok" and x is not None),
+                   "n/a")
+        r32 = sum(p["rmse_f32_mps"]) / len(p["rmse_f32_mps"]) * 1e3
+        rb = sum(p["rmse_mps"]) / len(p["rmse_mps"]) * 1e3
+        ms = (f"{v['median_ms_f32']:.1f} -> {v['median_ms']:.1f}"
+              if v.get("median_ms_f32") and v.get("median_ms") else "n/a")
+        out.append(f"| {net} / {backend} | {cls} ({v.get('cpu', '?')}) | {fig}"
+                   f"{'' if ag['ok'] else ' (fails)'} | {r32:.3f} -> {rb:.3f} "
+                   f"({len(p['trials'])} trial(s)) | {p['delta_mps'] * 1e3:+.3f} | "
+                   f"{p['tolerance_mps'] * 1e3:.3f} ({p['f32_trial_std_mps'] * 1e3:.3f}; "
+                   f"{p['rmse_se_floor_mps'] * 1e3:.3f}) | "
+                   f"{'**accepted**' if v['accepted'] else 'refused: ' + v['reason']} | "
+                   f"{ms} |")
+    metas = {(v.get("date_utc"), v.get("commit"), v.get("max_frames"), v.get("load_1min"))
+             for v in store.get("verdicts", {}).values()}
+    for date, commit, frames, load in sorted(metas, key=str):
+        out.append(f"\nMeasured {date} UTC at {commit}: first {frames} frames of "
+                   f"{', '.join(FLIGHTS)}; load average {load} (a shared machine: the ms "
+                   "are informational, the verdict does not use them).")
+    return "\n".join(out) + "\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--methods", default="ours,superpoint")
@@ -141,8 +171,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="verdict file (default: "
                    "bench/acceptance.json)")
+    p.add_argument("--doc", type=Path, help="write the table into this doc's 'acceptance' "
+                   "block")
+    p.add_argument("--render", action="store_true", help="render the verdict file; run "
+                   "nothing")
     a = p.parse_args(argv)
     from bench import inference as inf
+
+    if a.render:
+        table = render(json.loads((a.out or inf.ACCEPTANCE_FILE).read_text()))
+        print(table)
+        if a.doc:
+            _write_doc(a.doc, table)
+        return
     from bench.machine import cpu_model, git_commit
     from bench.suites import suite_logs
 
@@ -178,6 +219,17 @@ def main(argv: list[str] | None = None) -> None:
                       f"{v['pipeline']['tolerance_mps'] * 1e3:.3f} mm/s)", flush=True)
                 out_file.write_text(json.dumps(store, indent=1, sort_keys=True) + "\n")
     print(f"wrote {out_file}")
+    table = render(store)
+    print(table)
+    if a.doc:
+        _write_doc(a.doc, table)
+
+
+def _write_doc(doc: Path, table: str) -> None:
+    from bench.report.snippet import replace_block
+
+    replace_block(doc, "acceptance", table)
+    print(f"wrote block 'acceptance' of {doc}")
 
 
 if __name__ == "__main__":

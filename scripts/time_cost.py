@@ -106,14 +106,31 @@ def measure(threads: int, rounds: int) -> dict:
 
     methods = discover()
     ests = {}
-    for name in ("orb_lk", "ours", "superpoint"):
-        est = methods[name].load()(None)
-        est.reset(cam)
-        for k in range(3):
-            est.process(frames[k])
-        ests[name] = est
-        info[name] = {k: v for k, v in est.identity().items()
-                      if not isinstance(v, dict)}
+    try:  # the CPU class and what it offers (trees before issue 27 lack it)
+        from bench import inference as inf
+
+        info["cpu_class"] = inf.hardware_class()
+        info["capabilities"] = inf.capabilities().as_dict()
+        forced = [b for b in ("onnx", "openvino", "openvino_bf16", "openvino_int8",
+                              "onnx_int8") if inf.unavailable_reason(b) is None]
+    except (ImportError, AttributeError):
+        forced = []
+    variants = [("orb_lk", None), ("ours", None), ("superpoint", None)]
+    variants += [("ours", b) for b in forced]
+    variants += [("superpoint", b) for b in forced if b != "onnx"]
+    for name, backend in variants:
+        label = name if backend is None else f"{name} [{backend}]"
+        try:
+            est = methods[name].load()(None if backend is None else {"backend": backend})
+            est.reset(cam)
+            for k in range(3):
+                est.process(frames[k])
+        except Exception as exc:  # a backend this tree or CPU cannot run: reported, skipped
+            info[label] = {"error": f"{type(exc).__name__}: {exc}"[:300]}
+            continue
+        ests[label] = est
+        info[label] = {k: v for k, v in est.identity().items()
+                       if not isinstance(v, dict)}
 
     def stream(est):
         k = [0]
@@ -155,6 +172,11 @@ def measure(threads: int, rounds: int) -> dict:
         f = _ov(cnn_onnx, threads, prec)
         if f is not None:
             rows[f"CNN 1000 patches: OpenVINO {prec}"] = (lambda f=f: f(patches))
+    for b in (x for x in forced if x.endswith("_int8")):  # quantised, calibrated on train
+        from methods.ours.scoring import net_spec as cnn_spec
+
+        f = inf.make_backend(cnn_spec(cnn), b, threads=threads)
+        rows[f"CNN 1000 patches: {b}"] = (lambda f=f: f(patches))
     scorer = ests["ours"]._scorer
     rows["CNN 1000 patches: PatchScorer.score"] = lambda: scorer.score(patches[:, 0])
 
@@ -183,6 +205,15 @@ def measure(threads: int, rounds: int) -> dict:
         pass
     if hasattr(sp, "_backend") and sp._backend is not None:
         rows["SuperPoint its own backend call"] = (lambda b=sp._backend: b(x[0, 0]))
+    if forced:  # the default network input (input_scale 0.5): every runtime
+        from methods.superpoint.onnx_backend import make_dense_backend
+
+        h2, w2 = x.shape[2] // 2 // 8 * 8, x.shape[3] // 2 // 8 * 8
+        x2 = np.ascontiguousarray(cv2.resize(x[0, 0], (w2, h2), interpolation=cv2.INTER_AREA))
+        for b in forced:
+            f = make_dense_backend(net, b, height=h2, width=w2, threads=threads,
+                                   descriptors=False)
+            rows[f"SuperPoint heatmap {w2}x{h2}: {b}"] = (lambda f=f: f(x2))
 
     times: dict[str, list[float]] = {k: [] for k in rows}
     for fn in rows.values():  # warm-up
@@ -201,7 +232,11 @@ def measure(threads: int, rounds: int) -> dict:
 def _ratios(r: dict) -> dict:
     def q(a, b):
         return r[a] / r[b] if a in r and b in r else None
-    return {"ours / orb_lk": q("ours process()", "orb_lk process()"),
+    out = {"ours / orb_lk": q("ours process()", "orb_lk process()")}
+    for k in r:  # every forced backend of ours
+        if k.startswith("ours [") and k.endswith("process()"):
+            out[f"{k[:-len(' process()')]} / orb_lk"] = q(k, "orb_lk process()")
+    return {**out,
             "PatchScorer / bare ORT": q("CNN 1000 patches: PatchScorer.score",
                                         next((k for k in r if k.startswith("CNN 1000 patches: ORT")
                                               and k.endswith(f"{r['_info']['threads']} thr")),
@@ -219,13 +254,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--json", type=Path)
     p.add_argument("--doc", type=Path, help="write the table into this doc's 'cost' block")
     p.add_argument("--from-json", type=Path, help="render a stored --json; measure nothing")
+    p.add_argument("--store", action="store_true",
+                   help="per CPU class: --json benchmarks/cost-<class>.json and --doc "
+                   "docs/benchmarks.md's 'cost-<class>' block")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.from_json:
-        table = render(json.loads(a.from_json.read_text()))
+        stored = json.loads(a.from_json.read_text())
+        table = render(stored)
         print(table)
-        if a.doc:
-            _write_doc(a.doc, table)
+        if a.doc or a.store:
+            _write_doc(a.doc or ROOT / "docs" / "benchmarks.md", table,
+                       _block(stored) if a.store else "cost")
         return
     if a.child:
         print("@@" + json.dumps(measure(a.threads, a.rounds)))
@@ -270,11 +310,14 @@ def main(argv: list[str] | None = None) -> None:
                        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     table = render(merged)
     print(table)
+    if a.store:
+        a.json = a.json or ROOT / "benchmarks" / f"{_block(merged)}.json"
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(merged, indent=1, default=str))
-    if a.doc:
-        _write_doc(a.doc, table)
+    if a.doc or a.store:
+        _write_doc(a.doc or ROOT / "docs" / "benchmarks.md", table,
+                   _block(merged) if a.store else "cost")
 
 
 def render(merged: dict) -> str:
@@ -282,7 +325,9 @@ def render(merged: dict) -> str:
     meta = merged.get("_meta", {})
     labels = [k for k in merged if not k.startswith("_")]
     keys = list(dict.fromkeys(k for x in labels for k in merged[x] if not k.startswith("_")))
-    out = [f"Measured {meta.get('date_utc', '?')} UTC at {meta.get('commit', '?')} on "
+    cls = merged[labels[-1]].get("_info", {}).get("cpu_class", "?")
+    out = [f"**CPU class {cls}: {meta.get('cpu', '?')}.** "
+           f"Measured {meta.get('date_utc', '?')} UTC at {meta.get('commit', '?')} on "
            f"{meta.get('cpu', '?')}, {meta.get('threads', '?')} threads, "
            f"{meta.get('rounds', '?')} rounds x {meta.get('pairs', '?')} child run(s) per "
            f"tree, load average {meta.get('load_1min', '?')} at the end; median ms per call.",
@@ -296,6 +341,10 @@ def render(merged: dict) -> str:
             for x in labels) + " |")
     out.append("")
     out.append(_budget(merged[labels[-1]]))
+    last = merged[labels[-1]]
+    for k in (k for k in last if k.startswith("superpoint") and k.endswith("process()")):
+        if isinstance(last[k], float) and last[k] > 0:
+            out.append(f"- {k}: {last[k]:.2f} ms per 640x400 frame = {1e3 / last[k]:.0f} Hz")
     for x in labels:
         inf = merged[x]["_info"]
         ours, sp = inf.get("ours", {}), inf.get("superpoint", {})
@@ -307,29 +356,41 @@ def render(merged: dict) -> str:
 
 
 def _budget(m: dict, n_cand: int = 1000, n_kept: int = 200) -> str:
-    """Where pruning can pay: per-patch CNN cost against the per-point LK cost it saves."""
+    """Where pruning can pay: per-patch CNN cost against the per-point LK cost it saves,
+    for the scorer ``auto`` chose and for every bare CNN runtime timed."""
     try:
         lk_us = (m["LK 21/3 on 1000 pts"] - m["LK 21/3 on 100 pts"]) / 900 * 1e3
-        cnn_us = m["CNN 1000 patches: PatchScorer.score"] / 1000 * 1e3
         patch_us = m["extract_patches 1000"] / 1000 * 1e3
         orb = m["orb_lk process()"]
     except KeyError:
         return "- budget: rows missing"
     saved = (n_cand - n_kept) * lk_us * 1e-3
-    added = n_cand * (cnn_us + patch_us) * 1e-3
-    return (f"- budget (last column): LK costs {lk_us:.1f} us per tracked point, the CNN "
-            f"{cnn_us:.1f} us and patch extraction {patch_us:.1f} us per candidate; pruning "
-            f"{n_cand} candidates to {n_kept} saves {saved:.1f} ms of LK and adds "
-            f"{added:.1f} ms, so ours / orb_lk cannot go below "
-            f"{(orb - saved + added) / orb:.2f}x here at these settings")
+    lines = [f"- budget (last column): LK costs {lk_us:.1f} us per tracked point and patch "
+             f"extraction {patch_us:.1f} us per candidate; pruning {n_cand} candidates to "
+             f"{n_kept} saves {saved:.1f} ms of LK per frame; orb_lk takes {orb:.2f} ms. "
+             "CNN cost per candidate and the floor of ours / orb_lk that follows "
+             "((orb_lk - saved + added) / orb_lk, added = CNN + extraction):"]
+    for k in m:
+        if k.startswith("CNN 1000 patches:") and isinstance(m[k], float):
+            cnn_us = m[k] / 1000 * 1e3
+            added = n_cand * (cnn_us + patch_us) * 1e-3
+            lines.append(f"  - {k.split(': ', 1)[1]}: {cnn_us:.1f} us per candidate, floor "
+                         f"{(orb - saved + added) / orb:.2f}x")
+    return "\n".join(lines)
 
 
-def _write_doc(doc: Path, table: str) -> None:
+def _block(merged: dict) -> str:
+    """``cost-<CPU class>``: the block (and stored file) of a measurement's class."""
+    labels = [k for k in merged if not k.startswith("_")]
+    return f"cost-{merged[labels[-1]]['_info'].get('cpu_class', 'unknown')}"
+
+
+def _write_doc(doc: Path, table: str, block: str = "cost") -> None:
     sys.path.insert(0, str(ROOT))
     from bench.report.snippet import replace_block
 
-    replace_block(doc, "cost", table)
-    print(f"wrote block 'cost' of {doc}")
+    replace_block(doc, block, table)
+    print(f"wrote block '{block}' of {doc}")
 
 
 if __name__ == "__main__":

@@ -209,7 +209,8 @@ class PatchScorer:
                 spec, "auto" if backend == "auto" else ALIASES[backend],
                 candidates=AUTO_CANDIDATES, probes=probes, agreement=kept_set_agreement,
                 timing_input=timing, threads=threads, onnx_beside=onnx_path, repeats=3,
-                fallback="torch_cl", reference=_reference(spec, probes), require_pipeline=True)
+                fallback="torch_cl", reference=_reference(spec, probes), require_pipeline=True,
+                cache_key=("ours kept set", THRESHOLDS, MIN_KEPT_AGREEMENT))  # reused per log
         except InferenceError as exc:
             raise ModelError(f"scoring backend {backend}: {exc}") from exc
         self._fn = choice.backend

@@ -175,7 +175,9 @@ class SuperPointEstimator(VelocityEstimator):
         choice = choose_backend(self._net, x, prefer=self.conf["backend"],
                                 threads=self.conf["threads"],
                                 keypoints_of=lambda heat: self._keypoints(heat).points_px,
-                                descriptors=self.conf["track"] == "match")
+                                descriptors=self.conf["track"] == "match",
+                                cache_key=tuple(self.conf[k] for k in (
+                                    "nms_radius", "border_px", "threshold", "top_k")))
         self._backend, self._backend_report = choice.backend, choice.report
 
     def _match(self, d0: np.ndarray, p_cur: np.ndarray, d1: np.ndarray

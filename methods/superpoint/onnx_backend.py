@@ -162,7 +162,7 @@ def probe_images(image: np.ndarray) -> list[np.ndarray]:
 
 def choose_backend(net: SuperPointNet, image: np.ndarray, *, prefer: str, threads: int,
                    keypoints_of, min_agreement: float = MIN_AGREEMENT, repeats: int = 3,
-                   descriptors: bool = True) -> BackendChoice:
+                   descriptors: bool = True, cache_key: Any = None) -> BackendChoice:
     """Pick the dense back-end for images like ``image`` ``(H, W)`` float32.
 
     Args:
@@ -173,6 +173,8 @@ def choose_backend(net: SuperPointNet, image: np.ndarray, *, prefer: str, thread
         min_agreement: least share of top-k keypoints matched within :data:`MATCH_TOL_PX`
             on every probe image.
         descriptors: serve the full net (True) or the detector path only.
+        cache_key: what determines ``keypoints_of`` (e.g. its parameters); given, the
+            choice is made once per process and reused (:func:`bench.inference.choose_backend`).
     """
     from bench.inference import InferenceError
     from bench.inference import choose_backend as choose
@@ -194,7 +196,9 @@ def choose_backend(net: SuperPointNet, image: np.ndarray, *, prefer: str, thread
     try:
         choice = choose(spec, prefer, candidates=AUTO_CANDIDATES, probes=probes,
                         agreement=agreement, timing_input=probes[0], threads=threads,
-                        repeats=repeats, fallback="torch", require_pipeline=True)
+                        repeats=repeats, fallback="torch", require_pipeline=True,
+                        cache_key=None if cache_key is None else
+                        ("superpoint keypoints", cache_key, min_agreement, MATCH_TOL_PX))
     except InferenceError as exc:
         raise BenchError(f"superpoint: {exc}") from exc
     rep = dict(choice.report)
