@@ -140,7 +140,7 @@ def cached_tracks(src: Source, conf: LabelConf, cache: Path | None,
     key = hashlib.sha1(f"{src.fingerprint}|{conf.track_key()}|{max_windows}".encode())
     f = cache / f"{key.hexdigest()[:20]}.npz" if cache else None
     if f is not None and f.is_file():
-        z = np.load(f)
+        z = np.load(f, allow_pickle=False)  # a cache folder: data only, never code
         return Tracks(*(z[a] for a in Tracks.ARRAYS), ref=str(z["ref"]))
     tr = sequence_tracks(src.read, src.n_frames, conf, max_windows=max_windows,
                          flow=src.flow, ref=src.ref)
