@@ -151,3 +151,48 @@ def test_keypoint_agreement_counts_a_match_within_one_pixel():
     assert keypoint_agreement(a, moved, tol_px=0.0) == pytest.approx(0.25)  # exact only
     assert keypoint_agreement(a, a[:2]) == pytest.approx(4 / 6)  # both sets count
     assert keypoint_agreement(a[:0], a[:0]) == 1.0 and keypoint_agreement(a, a[:0]) == 0.0
+
+
+def test_choice_with_a_cache_key_is_made_once_per_process(cpu_class):
+    spec, x = _spec(), _x()
+    calls = []
+
+    def agree(r, g):
+        calls.append(1)
+        return {"ok": True}
+
+    def choose(**kw):
+        return inf.choose_backend(spec, "auto", candidates=("onnx",), probes=[x],
+                                  agreement=agree, timing_input=x, threads=1, repeats=1, **kw)
+
+    inf.clear_choices()
+    try:
+        first = choose(cache_key="k")
+        again = choose(cache_key="k")  # the next log's estimator: the same runtime
+        assert again.backend is first.backend and again.report["backend_reused"]
+        assert len(calls) == 1
+        assert choose(cache_key="other").backend is not first.backend  # another agreement
+        assert choose().backend is not first.backend  # no key: never reused
+        cpu_class("intel_avx2")  # another class decides afresh
+        assert choose(cache_key="k").backend is not first.backend
+    finally:
+        inf.clear_choices()
+
+
+def test_runner_keeps_candidate_extras_on_one_frame_only():
+    from bench.estimator import Measurement
+    from bench.runner import _candidate_frame, _Job, _time_frames
+
+    class _Est:
+        def process(self, frame):
+            return Measurement(t_ns=frame.t_ns, valid=False,
+                               extras={"candidates_px": np.zeros((1000, 2), np.float32)})
+
+    class _Frame:
+        def __init__(self, i):
+            self.index, self.t_ns = i, i * 1000
+
+    job = _Job(info=None, trial=0, key="k", params={}, est=_Est())
+    _time_frames([_Frame(i) for i in range(10)], [job], lambda: 0, extras_from=5)
+    kept = [i for i, m in enumerate(job.measurements) if m.extras]
+    assert kept == [5] == [_candidate_frame(job.measurements)]
