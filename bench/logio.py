@@ -26,6 +26,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import re
 import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -69,14 +70,14 @@ MAX_ACCEL_MPS2 = 1.0e4
 IMU_COVER_S = 0.1
 IMU_COVER_FRAMES = 2
 _INT64 = np.iinfo(np.int64)
+_INT_TEXT = re.compile(r"-?\d+")
 
 
 def _int64(text: str, what: str) -> int:
     """An int64 timestamp from its text, or a LogError (epoch ns fit; 1e20 does not)."""
-    try:
-        t = int(text)
-    except ValueError:
-        raise LogError(f"{what}: timestamp {text!r} is not an integer (ns)") from None
+    if not _INT_TEXT.fullmatch(text.strip()):  # int() would take "1_000" too
+        raise LogError(f"{what}: timestamp {text!r} is not an integer (ns)")
+    t = int(text)
     if not _INT64.min <= t <= _INT64.max:
         raise LogError(f"{what}: timestamp {text} does not fit in int64 ns")
     return t
@@ -441,7 +442,7 @@ class FlightLog:
         t, files = [], []
         for i, line in enumerate(lines[1:], start=2):
             parts = line.strip().split(",")
-            if len(parts) != 2 or not parts[0].lstrip("-").isdigit():
+            if len(parts) != 2 or not parts[0].strip():
                 raise LogError(f"{p}: malformed line {i}: {line!r}")
             t.append(_int64(parts[0], f"{p}: line {i}"))
             try:  # one file inside frames/, never a path out of the log

@@ -241,6 +241,14 @@ def _(ctx):
     return _run(log, ctx)
 
 
+@case("frame stamp reads --170", "traceback", "failed",
+      "frames.csv: line 2: timestamp '--170' is not an integer (ns)")
+def _(ctx):
+    log = _log(ctx)
+    _csv_rows(log / "frames.csv", lambda r: r[0].__setitem__(0, "--170"))
+    return _run(log, ctx)
+
+
 @case("IMU stamp reads --170", "traceback", "failed",
       "imu.csv: timestamp '--170' in data row 1 is not an integer (ns)")
 def _(ctx):
