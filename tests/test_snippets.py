@@ -46,7 +46,9 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                                                    "train-fpc-yaw", "train-norecover",
                                                    "train-norecover-summary",
                                                    "train-nobias-summary", "train-bias",
-                                                   "default-bias")}}
+                                                   "default-bias", "train-adapt",
+                                                   "train-adapt-summary", "real-adapt",
+                                                   "real-adapt-summary")}}
 
 
 def _run_blocks() -> list[tuple[str, str, dict[str, str], str, str]]:
