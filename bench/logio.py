@@ -192,7 +192,11 @@ def _rmtree(path: Path) -> None:
 def _remove_old_log(path: Path) -> None:
     """Delete the log folder that a new one replaces, and nothing else: a file, a link or
     a folder that is not an ofbench log (no ``meta.json`` of this format) is refused, so a
-    mistyped destination or a hostile log name never wipes a user's folder."""
+    mistyped destination or a hostile log name never wipes a user's folder. An empty
+    folder (made beforehand for the destination) is simply replaced."""
+    if path.is_dir() and not path.is_symlink() and not any(path.iterdir()):
+        path.rmdir()
+        return
     try:
         meta = json.loads((path / "meta.json").read_text())
         ours = (not path.is_symlink() and path.is_dir() and isinstance(meta, dict)

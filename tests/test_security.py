@@ -376,6 +376,14 @@ def test_hole_extra_a_log_replaces_only_a_log(tmp_path: Path) -> None:
     make_tiny_log(tmp_path, name="log", n_frames=3)
     make_tiny_log(tmp_path, name="log", n_frames=4)  # a log over a log: replaced
     assert len((tmp_path / "log" / "frames.csv").read_text().splitlines()) == 5
+    (tmp_path / "empty").mkdir()
+    make_tiny_log(tmp_path, name="empty", n_frames=3)  # an empty folder: replaced
+    assert (tmp_path / "empty" / "meta.json").is_file()
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(LogError, match="not an ofbench log folder"):
+        make_tiny_log(tmp_path, name="link", n_frames=3)  # never through a link
+    assert (tmp_path / "link").is_symlink() and not any((tmp_path / "elsewhere").iterdir())
 
 
 def test_hole_extra_euroc_frame_names_stay_in_the_dataset(tmp_path: Path) -> None:
