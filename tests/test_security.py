@@ -471,3 +471,27 @@ def test_hole_extra_a_stored_non_result_is_computed_again(tmp_path: Path) -> Non
     assert main(argv) == 0
     (r,) = [json.loads(p.read_text()) for p in (run / "results").glob("*.json")]
     assert r["status"] == "ok"
+
+
+def test_own_checkpoints_still_resume_under_weights_only(tmp_path: Path, capsys) -> None:
+    """The trainers' own checkpoints (state dicts, optimiser state, plain metadata) load
+    with ``weights_only=True``: ours resumes after its last epoch with the same weights."""
+    import argparse
+
+    import torch
+
+    from methods.ours.fit import train_model
+
+    rng = np.random.default_rng(0)
+    x = rng.integers(0, 256, (96, 32, 32)).astype(np.uint8)
+    y = (np.arange(96) % 2).astype(np.uint8)
+    args = argparse.Namespace(seed=1, epochs=2, patience=5, batch=32, lr=1e-3,
+                              no_augment=True, fresh=False)
+    ckpt = tmp_path / "t.ckpt"
+    first, hist, _ = train_model(x[:64], y[:64], x[64:], y[64:], args, ckpt, "t")
+    capsys.readouterr()
+    again, hist2, _ = train_model(x[:64], y[:64], x[64:], y[64:], args, ckpt, "t")
+    assert "resuming after epoch 2" in capsys.readouterr().out
+    assert hist2 == hist
+    for a, b in zip(first.parameters(), again.parameters(), strict=True):
+        assert torch.equal(a, b)
