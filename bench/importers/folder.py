@@ -72,7 +72,7 @@ def read_mocap(path: str | Path, fmt: str, *, mapping: dict | None, base_dir: Pa
             raise LogError(f"{p}: a .mat mocap file needs --mapping with a 'mocap' entry")
         mat = MatFile(p)
         try:
-            return _mocap(mat, mapping), R_world_mocap, {"mat": str(p)}
+            return _mocap(mat, mapping, report), R_world_mocap, {"mat": str(p)}
         finally:
             mat.close()
     try:
@@ -126,7 +126,8 @@ def read_folder(images: str | Path, *, mocap: str | Path, calib: CameraCalib,
 
         mat = MatFile(extra["mat"])
         try:
-            frame_t = camera_stamps(mat, cam_spec, mapping, len(files), gt, rep, base)
+            frame_t = camera_stamps(mat, cam_spec, mapping, len(files), gt, rep, base,
+                                    [f.name for f in files])
         finally:
             mat.close()
         if len(frame_t) != len(files):

@@ -26,7 +26,7 @@ import numpy as np
 
 from bench.calib import CameraCalib, LogCalib, MocapSpec
 from bench.errors import LogError
-from bench.frames import R_FLU_FRD, euler_zyx_to_matrix, matrix_to_quat_wxyz
+from bench.frames import R_FLU_FRD, euler_zyx_to_matrix, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from bench.importers.common import ImportReport, Source, Table
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".pgm", ".bmp", ".tif", ".tiff")
@@ -57,7 +57,8 @@ class MatFile:
 
         try:
             self._vars = scipy.io.loadmat(self.path, simplify_cells=True)
-        except (ValueError, NotImplementedError, TypeError, OSError) as exc:
+        except (ValueError, NotImplementedError, TypeError, OSError,
+                scipy.io.matlab.MatReadError) as exc:  # MatReadError: text named .mat
             raise LogError(f"{self.path}: not a readable MATLAB file ({exc})") from exc
         self.version = "7"
 
@@ -238,10 +239,11 @@ def read_matlab(src: str | Path, mapping: dict, *, calib: CameraCalib,
             raise LogError("mapping: camera needs 'time' (variable) or 'stamps' (frame_id, "
                            "clock_fit, rate or a file), and 'images' (folder or video)")
         images, n_images = _image_stream(cam["images"], base_dir)
-        gt = gt_override if gt_override is not None else _mocap(mat, mapping)
-        frame_t = camera_stamps(mat, cam, mapping, n_images, gt, rep, base_dir)
+        gt = gt_override if gt_override is not None else _mocap(mat, mapping, rep)
         folder = Path(cam["images"]) if Path(cam["images"]).is_absolute() else \
             base_dir / cam["images"]
+        names = [f.name for f in image_files(folder)] if folder.is_dir() else None
+        frame_t = camera_stamps(mat, cam, mapping, n_images, gt, rep, base_dir, names)
         if folder.is_dir() and len(frame_t) != n_images:  # fail before streaming images
             raise LogError(f"{Path(src).name}: {len(frame_t)} camera stamps but {n_images} "
                            "images")
@@ -286,27 +288,65 @@ def read_matlab(src: str | Path, mapping: dict, *, calib: CameraCalib,
                                                    "mat_version": mat.version}})
 
 
-def _mocap(mat: MatFile, mapping: dict) -> Table:
+#: What ``mocap.dropouts`` may name: rows a mocap logger writes when it lost the body.
+DROPOUTS = ("zero", "repeat")
+
+
+def _dropouts(spec: dict, raw: np.ndarray, rep: ImportReport | None) -> np.ndarray:
+    """Keep-mask over mocap rows for ``mocap.dropouts`` (default none).
+
+    ``zero``: every listed pose value exactly 0 (no body: the logger's fill value);
+    ``repeat``: every value equal to the previous row's (a logger sampling faster than
+    the mocap holds the last pose: the sample carries no new time, and interpolating
+    between real updates beats a staircase when gyro and accel are derived).
+    """
+    kinds = spec.get("dropouts", [])
+    kinds = [kinds] if isinstance(kinds, str) else kinds
+    if not isinstance(kinds, list) or any(k not in DROPOUTS for k in kinds):
+        raise LogError(f"mapping: mocap.dropouts must list any of {', '.join(DROPOUTS)}, "
+                       f"got {spec.get('dropouts')!r}")
+    keep = np.ones(len(raw), bool)
+    if "zero" in kinds:
+        zero = (raw == 0).all(axis=1)
+        keep &= ~zero
+        if rep is not None and zero.any():
+            rep.fix(f"mocap: dropped {int(zero.sum())} all-zero rows (dropouts)")
+    if "repeat" in kinds and len(raw) > 1:
+        same = np.concatenate([[False], (np.diff(raw, axis=0) == 0).all(axis=1)])
+        keep &= ~same
+        if rep is not None and same.any():
+            rep.fix(f"mocap: dropped {int(same.sum())} rows repeating the previous pose "
+                    "(held values, no new measurement)")
+    return keep
+
+
+def _mocap(mat: MatFile, mapping: dict, rep: ImportReport | None = None) -> Table:
     spec = mapping.get("mocap")
     if spec is None:
         raise LogError("mapping: no 'mocap' entry (or give --mocap-csv)")
     t, v = read_signal(mat, spec, "mocap")
     p = _cols(v, spec, "position", 3, "mocap", mat)
     if "quaternion" in spec:
-        q = quaternion(_cols(v, spec, "quaternion", _n_listed(spec, "quaternion", (4, 3)),
-                             "mocap", mat), spec)
+        raw = _cols(v, spec, "quaternion", _n_listed(spec, "quaternion", (4, 3)), "mocap", mat)
     elif "euler" in spec:
-        e = _cols(v, spec, "euler", 3, "mocap", mat)  # roll, pitch, yaw (thesis eq. 3)
-        if spec.get("degrees", False):
-            e = np.deg2rad(e)
-        q = matrix_to_quat_wxyz(np.stack([euler_zyx_to_matrix(*row) for row in e])) \
-            if len(e) else np.zeros((0, 4))
+        raw = _cols(v, spec, "euler", 3, "mocap", mat)  # roll, pitch, yaw (thesis eq. 3)
     else:
         raise LogError("mapping: mocap needs 'quaternion' (w, x, y, z indices or variables; "
                        "or x, y, z with the scalar implied) or 'euler'")
+    keep = _dropouts(spec, np.hstack([p, raw]), rep)
+    t, p, raw = t[keep], p[keep], raw[keep]
+    if "quaternion" in spec:
+        q = quaternion(raw, spec)
+    else:
+        e = np.deg2rad(raw) if spec.get("degrees", False) else raw
+        q = matrix_to_quat_wxyz(np.stack([euler_zyx_to_matrix(*row) for row in e])) \
+            if len(e) else np.zeros((0, 4))
+    if "attitude_frame" in spec:  # the attitude's reference frame is not the positions'
+        R_att = _rotation(spec["attitude_frame"], "mocap.attitude_frame")
+        q = matrix_to_quat_wxyz(R_att[None] @ quat_wxyz_to_matrix(q)) if len(q) else q
     cols = [p, q]
     if "velocity" in spec:
-        cols.append(_cols(v, spec, "velocity", 3, "mocap", mat))
+        cols.append(_cols(v, spec, "velocity", 3, "mocap", mat)[keep])
     return Table(_to_ns(t, mapping), np.hstack(cols))
 
 
@@ -361,7 +401,8 @@ def quaternion(q: np.ndarray, spec: dict) -> np.ndarray:
 
 
 def camera_stamps(mat: MatFile, cam: dict, mapping: dict, n_images: int, gt: Table,
-                  rep: ImportReport, base_dir: Path) -> np.ndarray:
+                  rep: ImportReport, base_dir: Path,
+                  image_names: list[str] | None = None) -> np.ndarray:
     """``(F,)`` camera stamps (ns) as the mapping's ``camera`` entry says.
 
     ``time: <variable>`` (default), or ``stamps:`` one of ``frame_id`` (the mocap time at
@@ -369,6 +410,10 @@ def camera_stamps(mat: MatFile, cam: dict, mapping: dict, n_images: int, gt: Tab
     or a variable name), ``clock_fit`` (a line fitted to those ids, see
     :mod:`bench.importers.stamps`), ``rate`` (``rate_hz:``, frame 0 at ``t0:`` in the
     mapping's time unit, default the first mocap sample), or a stamp file name.
+    ``first_id: names`` takes each frame's id from the number in its image file name
+    (``test1800.png`` is id 1800; a gap in the numbering is a dropped frame);
+    ``stalls: true`` makes ``clock_fit`` allow a capture loop that stalls
+    (:func:`bench.importers.stamps.fit_clock`).
     """
     from bench.importers import stamps as st
 
@@ -390,12 +435,23 @@ def camera_stamps(mat: MatFile, cam: dict, mapping: dict, n_images: int, gt: Tab
         return st.from_rate(n_images, rate, t0)
     if how in ("frame_id", "clock_fit"):
         ids, t_ids = _frame_ids(mat, cam, mapping)
-        first = cam.get("first_id")
-        if first is not None:
+        first, image_ids = cam.get("first_id"), None
+        if first == "names":
+            if image_names is None:
+                raise LogError("mapping: camera.first_id: names needs an image folder")
+            first, image_ids = None, st.ids_from_names(image_names)
+            rep.note(f"camera: frame ids from the image file names ({image_ids[0]}-"
+                     f"{image_ids[-1]}, {int((np.diff(image_ids) - 1).sum())} missing)")
+        elif first is not None:
             first = _num(cam, "first_id", 0, "camera", int)
+        stalls = cam.get("stalls", False)
+        if not isinstance(stalls, bool):
+            raise LogError(f"mapping: camera.stalls must be true or false, got {stalls!r}")
         if how == "frame_id":
-            return st.from_frame_ids(ids, t_ids, n_images, rep, first_id=first)
-        t, _ = st.fit_clock(ids, t_ids, n_images, rep, first_id=first)
+            return st.from_frame_ids(ids, t_ids, n_images, rep, first_id=first,
+                                     image_ids=image_ids)
+        t, _ = st.fit_clock(ids, t_ids, n_images, rep, first_id=first, image_ids=image_ids,
+                            stalls=stalls)
         return t
     if isinstance(how, str) and how:
         path = Path(how) if Path(how).is_absolute() else base_dir / how

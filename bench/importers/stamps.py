@@ -49,18 +49,45 @@ def _first_times(ids: np.ndarray, t_ns: np.ndarray, what: str) -> tuple[np.ndarr
     return u, t_ns[first]
 
 
+def _wanted(u: np.ndarray, n_frames: int, first_id: int | None,
+            image_ids: np.ndarray | None) -> tuple[int, np.ndarray]:
+    """``(id of frame 0, (n_frames,) id of each frame)``: consecutive from ``first_id``,
+    or the ids read from the image file names (gaps in the numbering kept)."""
+    if image_ids is not None:
+        want = np.asarray(image_ids, np.int64)
+        if len(want) != n_frames:
+            raise LogError(f"camera: {len(want)} image ids for {n_frames} images")
+        if (np.diff(want) <= 0).any():
+            raise LogError("camera: the ids in the image file names must increase")
+        return int(want[0]), want
+    k0 = int(u[0]) if first_id is None else int(first_id)
+    return k0, k0 + np.arange(n_frames)
+
+
+def ids_from_names(names: list[str]) -> np.ndarray:
+    """The frame id in each image file name: its last run of digits (``test1800.png``)."""
+    out = []
+    for n in names:
+        digits = re.findall(r"\d+", Path(n).stem)
+        if not digits:
+            raise LogError(f"camera.first_id: names: image '{n}' has no number in its name")
+        out.append(int(digits[-1]))
+    return np.asarray(out, np.int64)
+
+
 def from_frame_ids(ids: np.ndarray, t_ns: np.ndarray, n_frames: int, report: ImportReport, *,
-                   first_id: int | None = None, what: str = "camera.frame_id") -> np.ndarray:
-    """Frame ``k`` (id ``first_id + k``) at the mocap time its id first appears.
+                   first_id: int | None = None, what: str = "camera.frame_id",
+                   image_ids: np.ndarray | None = None) -> np.ndarray:
+    """Frame ``k`` (id ``first_id + k``, or ``image_ids[k]``) at the mocap time its id
+    first appears.
 
     Ids that never appear are interpolated linearly between their neighbours (and
     extrapolated at the ends), counted in the report.
     """
     u, t_first = _first_times(ids, t_ns, what)
-    k0 = int(u[0]) if first_id is None else int(first_id)
-    want = k0 + np.arange(n_frames)
     if len(u) < 2:
         raise LogError(f"{what}: fewer than 2 distinct frame ids")
+    _, want = _wanted(u, n_frames, first_id, image_ids)
     missing = int((~np.isin(want, u)).sum())
     if missing:
         report.note(f"camera: {missing} of {n_frames} frame ids never appear in the mocap "
@@ -91,17 +118,20 @@ class ClockFit:
 
 
 def fit_clock(ids: np.ndarray, t_ns: np.ndarray, n_frames: int, report: ImportReport, *,
-              first_id: int | None = None,
-              what: str = "camera.frame_id") -> tuple[np.ndarray, ClockFit]:
+              first_id: int | None = None, what: str = "camera.frame_id",
+              image_ids: np.ndarray | None = None,
+              stalls: bool = False) -> tuple[np.ndarray, ClockFit]:
     """Stamps from a least-squares line through (id, first mocap time of that id).
 
     One pass of outlier rejection (residuals over 5 median absolute deviations, e.g. a
-    logger stall) precedes the final fit.
+    logger stall) precedes the final fit. ``stalls``: see :func:`_stall_offsets`.
     """
     u, t_first = _first_times(ids, t_ns, what)
     if len(u) < 3:
         raise LogError(f"{what}: a clock fit needs at least 3 distinct frame ids, got {len(u)}")
-    k0 = int(u[0]) if first_id is None else int(first_id)
+    k0, want = _wanted(u, n_frames, first_id, image_ids)
+    if stalls:
+        return _stall_fit(u, t_first, k0, want, report)
     x = (u - k0).astype(float)
     y = (t_first - t_first[0]).astype(float)
     keep = np.ones(len(x), bool)
@@ -119,8 +149,55 @@ def fit_clock(ids: np.ndarray, t_ns: np.ndarray, n_frames: int, report: ImportRe
     report.note(f"camera: linear clock fit of {fit.n_pairs} frame ids: {fit.rate_hz:.4f} Hz, "
                 f"frame {k0} at {fit.offset_ns} ns, rms residual {rms:.2f} ms "
                 f"({len(x) - fit.n_pairs} outliers left out)")
-    t = fit.offset_ns + np.round(np.arange(n_frames) * slope).astype(np.int64)
+    t = fit.offset_ns + np.round((want - k0) * slope).astype(np.int64)
     return t, fit
+
+
+def _stall_fit(u: np.ndarray, t_first: np.ndarray, k0: int, want: np.ndarray,
+               report: ImportReport) -> tuple[np.ndarray, ClockFit]:
+    """A fixed-rate camera whose capture loop stalls now and then (frames skipped).
+
+    ``t = t0 + (id - k0) / rate + c(id)``. The rate: the line fits over windows of 150
+    ids (half-overlapping), the median of those in the lower half (a stall only
+    lengthens the windows it falls in; a window far below the median is a logger
+    start-up artifact and left out). ``c`` is the non-decreasing offset that skipped
+    frames add: the isotonic regression of the residuals after a 21-id running median
+    (which keeps a stall's step and drops the logger's one-id latency spikes); residuals
+    beyond 5 median absolute deviations are left out of it. Without stalls ``c`` is a
+    constant and this is a line.
+    """
+    from scipy.ndimage import median_filter
+    from scipy.optimize import isotonic_regression
+
+    x = (u - k0).astype(float)
+    y = (t_first - t_first[0]).astype(float)
+    w = min(150, len(u) // 4)
+    if w < 10:
+        raise LogError("camera.stalls: a stall-aware clock fit needs at least 40 frame ids")
+    starts = range(0, len(x) - w + 1, max(w // 2, 1))
+    slopes = np.array([np.polyfit(x[a:a + w], y[a:a + w], 1)[0] for a in starts])
+    med = float(np.median(slopes))
+    if med <= 0:
+        raise LogError("camera.frame_id: frame ids do not advance with time")
+    slope = float(np.median(slopes[(slopes <= med) & (slopes > 0.5 * med)]))
+    r = y - slope * x
+    keep = np.ones(len(x), bool)
+    for _ in range(2):
+        c = np.interp(x, x[keep], isotonic_regression(
+            median_filter(r[keep], size=min(21, int(keep.sum())), mode="nearest")).x)
+        res = r - c
+        mad = float(np.median(np.abs(res[keep] - np.median(res[keep])))) or 1.0
+        keep = np.abs(res - np.median(res[keep])) <= 5 * 1.4826 * mad + 1e3
+    rms = float(np.sqrt(np.mean(res[keep] ** 2))) / 1e6
+    n_stalls = int((np.diff(c) > 0.5 * slope).sum())
+    fit = ClockFit(rate_hz=1e9 / slope, offset_ns=int(t_first[0] + round(c[0])), first_id=k0,
+                   rms_residual_ms=rms, n_pairs=int(keep.sum()))
+    report.note(f"camera: stall-aware clock fit of {fit.n_pairs} frame ids: {fit.rate_hz:.4f} "
+                f"Hz, frame {k0} at {fit.offset_ns} ns, {(c[-1] - c[0]) / 1e6:.0f} ms of "
+                f"stalls ({n_stalls} steps over half a frame), rms residual {rms:.2f} ms "
+                f"({len(x) - fit.n_pairs} outliers left out)")
+    t = t_first[0] + slope * (want - k0) + np.interp(want - k0, x, c)
+    return np.round(t).astype(np.int64), fit
 
 
 def read_stamp_file(path: str | Path, n_frames: int | None = None,
