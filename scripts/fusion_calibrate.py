@@ -199,12 +199,44 @@ def _consistency(res: Any, log: Any) -> dict[str, Any]:
     return out
 
 
+class _ImuSwapped:
+    """A log with its IMU (samples and stated spec) replaced; everything else its own."""
+
+    def __init__(self, log: Any, imu: Any, calib: Any) -> None:
+        self._log, self.imu, self.calib = log, imu, calib
+
+    def __getattr__(self, key: str) -> Any:
+        return getattr(self._log, key)
+
+    def __len__(self) -> int:
+        return len(self._log)
+
+
+def with_imu_profile(log: Any, profile: str) -> Any:
+    """A generated log with the IMU that ``bench.synth`` draws for it under another
+    profile (``in_flight``: vibration, bias, scale, time offset; its stated spec in
+    calib): the same flight, frames and front-end measurements, another IMU. Drawn from
+    the log's own spec and seed (the generator's IMU stream)."""
+    from bench.logio import SensorSeries
+    from bench.synth.generate import T0_NS, _imu, _make_motion, spec_from_meta
+
+    spec = dataclasses.replace(spec_from_meta(log.meta), imu_profile=profile)
+    motion = _make_motion(spec)
+    rng_imu = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(5)[1])
+    t, vals, _, stated, _ = _imu(spec, motion, float(motion.duration_s), rng_imu)
+    imu = SensorSeries(T0_NS + np.round(t * 1e9).astype(np.int64), vals)
+    return _ImuSwapped(log, imu, dataclasses.replace(log.calib, imu=stated))
+
+
 def fuse_one(path: str, fusion: Mapping[str, Any], fpc: Mapping[str, float] | None = None,
-             drop_cov: bool = False) -> dict[str, Any]:
+             drop_cov: bool = False, imu_profile: str | None = None) -> dict[str, Any]:
     """Metrics and fusion counts of one stored (log, method) under ``fusion`` (``fpc``:
-    its covariance weights, :func:`fpc_weights`)."""
+    its covariance weights, :func:`fpc_weights`; ``imu_profile``: the log's IMU drawn
+    again under that profile, :func:`with_imu_profile`)."""
     rec = _load(Path(path))
     log = open_log(rec["log"])
+    if imu_profile is not None:
+        log = with_imu_profile(log, imu_profile)
     res = run_backend(log, _adjusted(rec, fpc=fpc, drop_cov=drop_cov), fusion)
     m = {**evaluate(res, log.groundtruth), **_consistency(res, log)}
     keep = ("nees_mean", "nees_frac_in_95", "vel_rmse_mps", "meas_vel_rmse_mps", "pos_rmse_m",
@@ -302,8 +334,8 @@ def frames_one(path: str, fusion: Mapping[str, Any], drop_cov: bool = False
 
 def fuse_many(files: Sequence[Path], fusion: Mapping[str, Any], *,
               fpc: Mapping[str, float] | None = None, drop_cov: bool = False,
-              jobs: int = 2) -> list[dict[str, Any]]:
-    args = [(str(f), dict(fusion), fpc, drop_cov) for f in files]
+              jobs: int = 2, imu_profile: str | None = None) -> list[dict[str, Any]]:
+    args = [(str(f), dict(fusion), fpc, drop_cov, imu_profile) for f in files]
     if jobs <= 1:
         return [fuse_one(*a) for a in args]
     with ProcessPoolExecutor(jobs) as pool:
@@ -510,7 +542,7 @@ def fuse(args: argparse.Namespace) -> int:
     methods = args.methods.split(",") if args.methods else ("orb_lk", "fpc", "ours")
     fpc = fpc_weights(args.fpc_k, args.fpc_floor, args.fpc_yaw_k)  # defaults unless given
     rows = fuse_many(_files(folder, methods), _overrides(args.set), fpc=fpc,
-                     drop_cov=args.drop_cov, jobs=args.jobs)
+                     drop_cov=args.drop_cov, jobs=args.jobs, imu_profile=args.imu_profile)
     cols = ("nees_mean", "nees_frac_in_95", "vel_rmse_mps", "meas_vel_rmse_mps",
             "n_cam_rejected", "n_cam_forced", "n_range_rejected")
     if args.diag:
@@ -544,6 +576,7 @@ def fuse(args: argparse.Namespace) -> int:
         mf = json.loads(man.read_text()) if man.is_file() else {}
         rec = {"suite": folder.name, "settings": _overrides(args.set), "fpc": fpc,
                "drop_cov": bool(args.drop_cov), "commit": mf.get("commit"),
+               "imu_profile": args.imu_profile,
                "remeasured": [f"{u['methods']} at {u['commit']}" for u in mf.get("updates", [])],
                "fused_commit": git_commit(),
                "rows": sorted(rows, key=lambda r: (r["method"], r["log"]))}
@@ -608,6 +641,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                            "fusion blocks render from it)")
             p.add_argument("--diag", action="store_true",
                            help="NEES per state block and the measurement against the truth")
+            p.add_argument("--imu-profile", choices=("datasheet", "in_flight"),
+                           help="the generated logs' IMU drawn again under this profile "
+                                "(bench.synth; same flight, frames and measurements)")
             p.add_argument("--drop-cov", action="store_true",
                            help="remove the methods' covariance (the default noise applies)")
     p = sub.add_parser("render", help="re-render a doc's fusion-* blocks from docs/data")

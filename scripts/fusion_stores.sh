@@ -32,6 +32,12 @@ for suite in "${SUITES[@]}"; do
         $FUSE "$m" --store train_fpc_nocov --methods fpc "${NOFPC[@]}" --diag > /dev/null
         $FUSE "$m" --store train_fpc_noyaw --methods fpc --fpc-yaw-k 0 --diag > /dev/null
         $FUSE "$m" --store train_v03 "${V03[@]}" "${NOFPC[@]}" --diag > /dev/null
+        # the same measurements with the in-flight IMU, under its stated spec and under
+        # the datasheet's white noise
+        $FUSE "$m" --store train_inflight --imu-profile in_flight --diag > /dev/null
+        $FUSE "$m" --store train_inflight_dsspec --imu-profile in_flight \
+            --set gyro_noise_density=1.6968e-4 --set accel_noise_density=2.0e-3 \
+            --diag > /dev/null
     else
         $FUSE "$m" --store "$suite" --diag > /dev/null
         $FUSE "$m" --store "${suite}_noadapt" --set cam_adapt=false --diag > /dev/null

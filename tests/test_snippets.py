@@ -48,7 +48,9 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                                                    "train-nobias-summary", "train-bias",
                                                    "default-bias", "train-adapt",
                                                    "train-adapt-summary", "real-adapt",
-                                                   "real-adapt-summary")}}
+                                                   "real-adapt-summary",
+                                                   "train-inflight-summary",
+                                                   "train-inflight-dsspec-summary")}}
 
 
 def _run_blocks() -> list[tuple[str, str, dict[str, str], str, str]]:

@@ -55,6 +55,8 @@ def _settings(d: Mapping[str, Any]) -> str:
         extra.append("fpc " + ", ".join(f"{k}={v:g}" for k, v in sorted(d["fpc"].items())))
     if d.get("drop_cov"):
         extra.append("covariances removed")
+    if d.get("imu_profile"):
+        extra.append(f"IMU drawn again as the {d['imu_profile']} profile")
     return s + (f" ({', '.join(extra)})" if extra else "")
 
 
