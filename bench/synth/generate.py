@@ -78,6 +78,9 @@ class FlightSpec:
             d.pop("imu_profile")
         if d["imu_time_offset_s"] is None:
             d.pop("imu_time_offset_s")
+        for key, dflt in (("p1", 0.0), ("p2", 0.0), ("k3", 0.0), ("R_body_camera", None)):
+            if d["camera"].get(key) == dflt:
+                d["camera"].pop(key)
         d["motion"] = {"type": type(self.motion).__name__, **self.motion.to_dict()}
         d["phenomena"] = list(self.phenomena)
         d["imu_bias_init_sigma"] = list(self.imu_bias_init_sigma)

@@ -52,14 +52,27 @@ class CameraParams:
     gain_max: float = 8.0
     flicker_hz: float = 100.0  # mains 50 Hz -> 100 Hz light modulation
     subframe_px: float = 0.8  # max image motion between consecutive sub-frames
+    # A real camera's full model (a twin, bench.synth.twin); left out of the cache key at
+    # these defaults, so earlier logs keep their keys.
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
+    R_body_camera: list | None = None  # 3x3 rows; None: the thesis mounting
 
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @property
+    def distortion(self) -> np.ndarray:
+        """OpenCV ``(k1, k2, p1, p2, k3)``."""
+        return np.array([self.k1, self.k2, self.p1, self.p2, self.k3], dtype=np.float64)
+
     def calib(self) -> CameraCalib:
+        R_bc = (R_BODY_CAMERA_THESIS.copy() if self.R_body_camera is None
+                else np.asarray(self.R_body_camera, dtype=float))
         return CameraCalib(width=self.width, height=self.height, fx=self.fx, fy=self.fy,
-                           cx=self.cx, cy=self.cy, distortion=(self.k1, self.k2, 0.0, 0.0, 0.0),
-                           R_body_camera=R_BODY_CAMERA_THESIS.copy())
+                           cx=self.cx, cy=self.cy, distortion=tuple(self.distortion.tolist()),
+                           R_body_camera=R_bc)
 
 
 def homography_img_ground(K: np.ndarray, R_world_camera: np.ndarray,
@@ -131,8 +144,8 @@ class Renderer:
         uu, vv = np.meshgrid(np.arange(cam.width, dtype=np.float64),
                              np.arange(cam.height, dtype=np.float64))
         pts = np.stack([uu.ravel(), vv.ravel()], 1)[:, None, :]
-        dist = np.array([cam.k1, cam.k2, 0.0, 0.0, 0.0])
-        if cam.k1 == 0.0 and cam.k2 == 0.0:
+        dist = cam.distortion
+        if not dist.any():
             und = pts[:, 0, :].copy()
         else:
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
@@ -143,7 +156,7 @@ class Renderer:
         self.vignette = (cos4 if cam.vignetting else np.ones_like(cos4)).reshape(
             cam.height, cam.width).astype(np.float32)
         self.ray_xy = np.stack([xn, yn], 1).reshape(cam.height, cam.width, 2)
-        if cam.k1 == 0.0 and cam.k2 == 0.0:
+        if not dist.any():
             self.margin = 0
             self.maps = None
             self.K_canvas = self.K

@@ -60,6 +60,12 @@ class ReplayParams:
             the file's z, the floor being z = 0).
         recentre: move the mean horizontal position to the origin.
         yaw: ``"file"`` (heading of the recorded attitude) or ``"hold"`` (yaw 0).
+        imu: a recorded IMU (EuRoC ``imu0.csv``) on the trajectory's clock, or None.
+        R_body_imu: recorded body (IMU) frame -> the log's body: ``"level"`` (level the
+            mean attitude; the default with ``imu``) or a 3x3 list; None with
+            ``attitude: file`` and no ``imu`` keeps the recorded body.
+        attitude: ``"thrust"`` (body z along ``a - g``, yaw as above) or ``"file"`` (the
+            recorded attitude, body = the recorded body; implied by ``imu``).
     """
 
     replay: str
@@ -71,12 +77,15 @@ class ReplayParams:
     yaw: str = "file"
     imu: str | None = None
     R_body_imu: str | list | None = None
+    attitude: str = "thrust"
 
     def to_dict(self) -> dict:
         d = asdict(self)
         for key in ("imu", "R_body_imu"):  # absent unless used: older replays keep their keys
             if d[key] is None:
                 d.pop(key)
+        if d["attitude"] == "thrust":
+            d.pop("attitude")
         d["file_sha256"] = _sha256(Path(self.replay))  # the cache key follows the content
         if self.imu is not None:
             d["imu_sha256"] = _sha256(Path(self.imu))
@@ -170,6 +179,9 @@ class ReplayMotion:
     kind = "replay"
 
     def __init__(self, params: ReplayParams) -> None:
+        if params.attitude not in ("thrust", "file"):
+            raise DatasetError(f"replay attitude must be 'thrust' or 'file', got "
+                               f"'{params.attitude}'")
         if params.yaw not in ("file", "hold"):
             raise DatasetError(f"replay yaw must be 'file' or 'hold', got '{params.yaw}'")
         t, p, q = _read_trajectory_abs(params.replay, params.format)
@@ -207,6 +219,15 @@ class ReplayMotion:
         self._att = None
         self.R_body_imu = None
         self._imu = None
+        if params.imu is None and params.attitude == "file":
+            q_fit = Rotation.from_quat(q[fit])
+            # The recorded body is the log's body unless asked to level it.
+            self.R_body_imu = (level_R_body_imu(q_fit[inside].as_matrix())
+                               if params.R_body_imu == "level" else np.eye(3)
+                               if params.R_body_imu is None
+                               else _proper_rotation(params.R_body_imu))
+            self._att = RotationSpline(t, q_fit)
+            self._R_imu_body = Rotation.from_matrix(self.R_body_imu.T)
         if params.imu is not None:
             q_fit = Rotation.from_quat(q[fit])
             self.R_body_imu = (level_R_body_imu(q_fit[inside].as_matrix())

@@ -41,8 +41,39 @@ TRAIN_SCENES: tuple[str, ...] = (*TRAIN_PHOTOS, "mat_train0", "mat_train1", "mat
 _PHOTO_SCALE = {"microaneurysms": 3.0, "text": 1.5, "page": 1.5, "chelsea": 1.5, "coins": 1.5}
 
 
+#: A scene ``mosaic:PATH`` is a floor mosaic (bench.synth.twin): a 16-bit PNG with a
+#: JSON beside it (``texel_m``, ``x0_m``, ``y0_m``: the world position of pixel (0, 0)).
+MOSAIC_PREFIX = "mosaic:"
+
+
+def mosaic_texture(scene: str, size: int) -> np.ndarray:
+    """``(size, size)`` albedo at :data:`TEXEL_M` centred on the world origin, resampled
+    from the mosaic of ``scene``; outside it, the mosaic's mean."""
+    import json
+
+    path = Path(scene[len(MOSAIC_PREFIX):])
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        meta = json.loads(path.with_suffix(".json").read_text())
+        texel, x0, y0 = float(meta["texel_m"]), float(meta["x0_m"]), float(meta["y0_m"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DatasetError(f"{path}: not a floor mosaic with its .json ({exc})") from exc
+    if img is None or img.ndim != 2:
+        raise DatasetError(f"{path}: not a grey floor mosaic image")
+    albedo = img.astype(np.float32) / float(np.iinfo(img.dtype).max)
+    X0 = -TEXEL_M * (size - 1) / 2  # MipTexture's texel (0, 0)
+    M = np.array([[TEXEL_M / texel, 0.0, (X0 - x0) / texel],
+                  [0.0, TEXEL_M / texel, (X0 - y0) / texel]])
+    return cv2.warpAffine(albedo, M, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=float(albedo.mean()))
+
+
 def split_of(scene: str) -> str:
     """``"train"`` or ``"eval"``; DatasetError for an unknown scene."""
+    if scene.startswith(MOSAIC_PREFIX):  # a real log's own floor: never trained on
+        if not Path(scene[len(MOSAIC_PREFIX):]).is_file():
+            raise DatasetError(f"scene {scene}: no such mosaic file")
+        return "eval"
     if scene in EVAL_SCENES:
         return "eval"
     if scene in TRAIN_SCENES:
@@ -211,6 +242,8 @@ def cached_scene_texture(name: str, size: int, *, cache_dir: Path | None = None,
     version = version or GENERATOR_VERSION
     folder = (cache_dir or cache_root()) / "textures"
     split_of(name)  # a known scene, before its name names a cached file
+    if name.startswith(MOSAIC_PREFIX):
+        return mosaic_texture(name, size)
     f = folder / f"{name}-{size}-v{version}.png"
     if f.is_file():
         img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
