@@ -178,6 +178,14 @@ def test_replay_with_euroc_recorded_imu(tmp_path: Path,
     np.testing.assert_allclose(resid_g.mean(0), np.median(bias_gt, 0), atol=0.004)
     b, a = signal.butter(4, 2.0, fs=200.0)
     assert signal.filtfilt(b, a, resid_g - resid_g.mean(0), axis=0).std(0).max() < 0.01
+    # A pre-flight gyro calibration on the still first 4 s removes that bias.
+    rc = ReplayMotion(ReplayParams(str(gt), start_s=40.0, duration_s=10.0, imu=str(imu),
+                                   imu_rest_s=4.0))
+    tc, vc = rc.recorded_imu()
+    assert np.abs((vc[:, :3] - rc.body_rates(tc)).mean(0)).max() < 0.003
+    with pytest.raises(DatasetError, match="not a still pre-flight segment"):
+        ReplayMotion(ReplayParams(str(gt), start_s=40.0, duration_s=10.0, imu=str(imu),
+                                  imu_rest_s=30.0))
     # Accel against the specific force, below 2 Hz (the vibration is above).
     f = r.rotation(t).inv().apply(r.kinematics(t)[2] - GRAVITY_WORLD_MPS2)
     resid_a = signal.filtfilt(b, a, vals[:, 3:] - f, axis=0)

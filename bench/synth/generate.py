@@ -278,6 +278,8 @@ def _imu(spec: FlightSpec, motion, duration: float, rng: np.random.Generator):
         rate = float(np.round(1.0 / np.median(np.diff(t)), 3))
         meta.update({"source": "recorded", "file": Path(motion.params.imu).name,
                      "R_body_imu": np.asarray(motion.R_body_imu).round(9).tolist()})
+        if motion.gyro_rest_bias is not None:  # in the IMU's frame
+            meta["gyro_rest_bias_imu_radps"] = motion.gyro_rest_bias.round(7).tolist()
         return t, vals, {}, replace(stated, rate_hz=rate), meta
     if profile is None or not spec.sensor_noise:
         t = np.arange(0.0, duration, 1.0 / stated.rate_hz)

@@ -64,6 +64,10 @@ class ReplayParams:
         R_body_imu: recorded body (IMU) frame -> the log's body: ``"level"`` (level the
             mean attitude; the default with ``imu``) or a 3x3 list; None with
             ``attitude: file`` and no ``imu`` keeps the recorded body.
+        imu_rest_s: the pre-flight gyro bias calibration (thesis 3.2: biases from stationary
+            data before the flight): the mean gyro over the IMU file's first
+            ``imu_rest_s`` seconds, where the ground truth must be still, is subtracted
+            from the recorded gyro. None: the recorded gyro as it is.
         attitude: ``"thrust"`` (body z along ``a - g``, yaw as above) or ``"file"`` (the
             recorded attitude, body = the recorded body; implied by ``imu``).
     """
@@ -78,10 +82,12 @@ class ReplayParams:
     imu: str | None = None
     R_body_imu: str | list | None = None
     attitude: str = "thrust"
+    imu_rest_s: float | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        for key in ("imu", "R_body_imu"):  # absent unless used: older replays keep their keys
+        for key in ("imu", "R_body_imu", "imu_rest_s"):  # absent unless used: older
+            # replays keep their keys
             if d[key] is None:
                 d.pop(key)
         if d["attitude"] == "thrust":
@@ -236,6 +242,11 @@ class ReplayMotion:
             self._att = RotationSpline(t, q_fit)
             self._R_imu_body = Rotation.from_matrix(self.R_body_imu.T)
             t_imu, vals = read_imu(params.imu)
+            self.gyro_rest_bias = None
+            if params.imu_rest_s is not None:
+                vals = vals.copy()
+                self.gyro_rest_bias = self._rest_bias(params, t_imu, vals, t_file0)
+                vals[:, :3] -= self.gyro_rest_bias
             t_imu = t_imu - t_file0 - w0  # the flight's clock (0 = window start)
             keep = (t_imu >= 0) & (t_imu < self.duration_s)
             if keep.sum() < 10:
@@ -245,6 +256,20 @@ class ReplayMotion:
             self._imu = (t_imu[keep], np.hstack([vals[keep, :3] @ R.T, vals[keep, 3:] @ R.T]))
         _, v, _ = self.kinematics(t[inside])
         self.speed_mps = float(np.round(np.mean(np.linalg.norm(v[:, :2], axis=1)), 3))
+
+    @staticmethod
+    def _rest_bias(params: ReplayParams, t_imu: np.ndarray, vals: np.ndarray,
+                   t_file0: float) -> np.ndarray:
+        """Mean gyro over the recording's first ``imu_rest_s`` s (the body must be still)."""
+        t_r, p_r, _ = _read_trajectory_abs(params.replay, params.format)
+        rest = t_imu < t_imu[0] + params.imu_rest_s
+        still = t_r <= t_imu[0] + params.imu_rest_s
+        moved = float(np.ptp(p_r[still], axis=0).max()) if still.sum() > 1 else np.inf
+        if params.imu_rest_s <= 0 or rest.sum() < 10 or moved > 0.02:
+            raise DatasetError(f"{params.imu}: imu_rest_s {params.imu_rest_s}: the first "
+                               "seconds are not a still pre-flight segment (the ground truth "
+                               f"moves {moved:.3f} m, or too few samples)")
+        return vals[rest, :3].mean(0)
 
     def kinematics(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p, v, a)`` (N, 3) in the world frame (the file's axes, z up)."""
