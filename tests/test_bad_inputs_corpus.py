@@ -57,3 +57,11 @@ def test_the_docs_table_has_every_case() -> None:
     rows = {ln.split(" | ")[0].removeprefix("| ") for ln in doc.splitlines()
             if ln.startswith("| ") and not ln.startswith("| case |")}
     assert rows == {c.id for c in CASES}
+
+
+def test_a_parameter_the_constructor_refuses_stops_before_anything_runs(tmp_path,
+                                                                       shared) -> None:
+    case = next(c for c in CASES if c.id == "--set fpc.crop=-5.0")
+    outcome = run_case(case, tmp_path, shared)
+    assert outcome.code == 1 and "fpc.crop must be in (0, 1]" in outcome.err
+    assert not (tmp_path / "out").exists()  # no run folder, no result
