@@ -652,9 +652,47 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("meas", help="folder of stored measurements (DIR/<suite>)")
     p.add_argument("--trust-pickles", action="store_true",
                    help="required: the folder is yours (loading a pickle runs its code)")
+    p = sub.add_parser("from-run", help="a bench run's stored front-end passes as a "
+                       "measurement folder (no front-end runs again)")
+    p.add_argument("run", help="run directory of `bench run` (its measurements/)")
+    p.add_argument("--out", required=True, help="DIR: passes go to DIR/<log>/")
+    p.add_argument("--trial", type=int, default=0, help="the trial taken per method")
     args = ap.parse_args(argv)
     return {"measure": measure, "calibrate": calibrate, "fuse": fuse,
-            "render": render_doc, "convert": convert}[args.cmd](args)
+            "render": render_doc, "convert": convert, "from-run": from_run}[args.cmd](args)
+
+
+def from_run(args: argparse.Namespace) -> int:
+    """Every ok result's stored pass of a ``bench run`` (trial ``--trial``) written as
+    ``DIR/<log>/<log>__<method>.npz``, the same files ``measure`` writes, so that
+    ``fuse`` re-fuses a run's front-ends under any settings (a real flight: the
+    methods ran once, with the runner)."""
+    from bench.machine import git_commit
+    from bench.results import ResultStore
+
+    store = ResultStore(Path(args.run))
+    n = 0
+    for r in store.all():
+        if r.get("status") != "ok" or int(r.get("trial", 0)) != args.trial:
+            continue
+        rec = store.get_measurements(r["mkey"])
+        if rec is None:
+            print(f"{r['log']['name']} {r['method']['name']}: no stored pass", flush=True)
+            continue
+        out = Path(args.out) / safe_component(Path(r["log"]["path"]).name, "log name")
+        out.mkdir(parents=True, exist_ok=True)
+        man = out / "manifest.json"
+        if not man.is_file():
+            man.write_text(json.dumps({"commit": git_commit(), "methods": "from-run",
+                                       "run": str(args.run)}, indent=1))
+        ms = rec["measurements"]
+        dest = out / safe_component(f"{r['log']['name']}__{r['method']['name']}.npz",
+                                    "log name")
+        atomic_write_bytes(dest, encode({"log": r["log"]["path"], "method": rec["method"],
+                                         "n_frames": len(ms), "measurements": ms}))
+        n += 1
+    print(f"{n} passes -> {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
