@@ -195,8 +195,9 @@ def run_pass(task: PassTask, source: list[Emitted] | None = None) -> list[Emitte
     try:
         fp = log_fingerprint(path)
         log = open_log(path)
-    except (LogError, OSError) as exc:
-        return [_failed(task, f"log: worker {where}: {exc}")]
+    except Exception as exc:  # any failure is this log's own (as in the serial runner)
+        msg = exc if isinstance(exc, LogError | OSError) else runner._describe(exc, "open")
+        return [_failed(task, f"log: worker {where}: {msg}")]
     if fp != task.fingerprint:
         return [_failed(task, f"log: worker {where}: {path} differs from the client's copy "
                               f"(content hash {fp} != {task.fingerprint})")]
@@ -278,7 +279,9 @@ def plan(logs: Sequence[Path], methods: Sequence[MethodInfo], overrides: Overrid
         try:
             log = open_log(log_path)
             fp = log_fingerprint(log_path)
-        except (LogError, OSError) as exc:
+        except Exception as exc:  # any failure is this log's own: the others go on
+            if not isinstance(exc, LogError | OSError):
+                exc = f"{log_path}: cannot be opened ({runner._describe(exc, 'open')})"
             for info in methods:
                 for trial in range(opts.trials):
                     key = stable_hash(["log-error", str(log_path), info.name, trial])

@@ -213,3 +213,19 @@ def test_executor_options_are_checked(ex: ExecutorOptions, msg: str) -> None:
 
     with pytest.raises(ParameterError, match=msg):
         check_options(ex)
+
+
+def test_plan_records_a_log_that_breaks_the_reader(tmp_path: Path, logs: list[Path],
+                                                    monkeypatch) -> None:
+    """Any exception opening a log is that log's failed result on Dask too (issue 28)."""
+    from bench import logio
+
+    def boom(self, path) -> None:
+        raise ValueError("reader bug")
+
+    monkeypatch.setattr(logio.FlightLog, "__init__", boom)
+    p = plan(logs[:1], resolve(["fpc"]), {}, _opts(tmp_path / "p"), ResultStore(tmp_path / "p"))
+    assert not p.tasks
+    [(_, res, _)] = p.emitted
+    assert res["status"] == "failed"
+    assert "cannot be opened" in res["error"] and "ValueError: reader bug" in res["error"]
