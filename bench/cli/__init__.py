@@ -30,6 +30,7 @@ COMMANDS = (
     "bench.cli.convert_cmd",
     "bench.cli.perf_cmd",
     "bench.cli.import_cmd",
+    "bench.cli.calibrate_cmd",
     "bench.cli.twin_cmd",
 )
 
