@@ -97,7 +97,9 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     "gyro_random_walk": None,
     "accel_random_walk": None,
     "range_max_age_s": 0.1,  # an older range reading is not used to scale the flow
-    "ground_z_m": 0.0,  # height of the flat floor in W
+    # height of the flat floor in W; None: the log's (a range derived from mocap states
+    # the floor it was derived against, meta provenance.derived.range.floor_z_m), else 0
+    "ground_z_m": None,
     "init_sigma_p_m": 0.001,  # initial 1-sigma; the initial state is ground truth
     "init_sigma_v_mps": 0.01,
     "init_sigma_att_rad": 0.005,
@@ -212,7 +214,24 @@ def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
             raise ParameterError(f"fusion.{key} must lie in [0, 1), got {c[key]}")
     c["noise_source"] = {k: ("conf" if (conf or {}).get(k) is not None else "log")
                          for k in _FROM_LOG}
+    if c["ground_z_m"] is None:
+        c["ground_z_m"] = log_floor_z_m(log)
+    elif isinstance(c["ground_z_m"], bool) or not isinstance(c["ground_z_m"], int | float):
+        raise ParameterError(f"fusion.ground_z_m must be a number or null, got "
+                             f"{c['ground_z_m']!r}")
+    c["ground_z_m"] = float(c["ground_z_m"])
     return c
+
+
+def log_floor_z_m(log: FlightLog) -> float:
+    """The floor height (m, W) a log states: that of its range derived from mocap
+    (``meta.provenance.derived.range.floor_z_m``: the readings are distances to that
+    floor), else 0."""
+    meta = getattr(log, "meta", None) or {}
+    derived = (meta.get("provenance") or {}).get("derived") or {}
+    rng = derived.get("range") if isinstance(derived, dict) else None
+    z = rng.get("floor_z_m") if isinstance(rng, dict) else None
+    return float(z) if isinstance(z, int | float) and not isinstance(z, bool) else 0.0
 
 
 def _initial_filter(log: FlightLog, c: Mapping[str, Any]) -> ErrorStateEKF:

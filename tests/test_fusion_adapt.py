@@ -95,3 +95,27 @@ def test_process_noise_is_the_logs_stated_imu_spec():
             nees[name].append(evaluate(res, log.groundtruth)["nees_mean"] / 9)
     assert 0.5 < np.mean(nees["in_flight"]) < 2, nees
     assert np.mean(nees["datasheet"]) > 5, nees
+
+
+def test_the_floor_height_a_derived_range_states_is_the_filters():
+    """A range derived from mocap against a floor at z = 0.2 m (as `bench calibrate`
+    re-derives it), the floor stated in the log's provenance: the filter's height model
+    takes it (no range rejected, NEES in band); told the floor is at 0 (the former
+    default) it rejects the range and leaves the band."""
+    from bench.fusion.eskf import quat_to_R_batch
+    from bench.metrics import resample
+
+    log, ms = simulate(1, duration_s=4.0)
+    gt, _ = resample(log.groundtruth, log.range.t_ns, max_gap_s=None)
+    cos_t = quat_to_R_batch(gt.q_world_body)[:, 2, 2]  # the ray (0, 0, -1) against down
+    r = log.range.values.copy()
+    r[:, 0] -= 0.2 / cos_t
+    floor = dataclasses.replace(log, range=dataclasses.replace(log.range, values=r),
+                                meta={"provenance": {"derived": {"range": {
+                                    "floor_z_m": 0.2}}}})
+    stated = run_backend(floor, ms, CONSISTENT)
+    assert stated.conf["ground_z_m"] == 0.2
+    zero = run_backend(floor, ms, {**CONSISTENT, "ground_z_m": 0.0})
+    assert stated.stats["n_range_rejected"] == 0 and zero.stats["n_range_rejected"] > 50
+    assert 0.5 < evaluate(stated, log.groundtruth)["nees_mean"] / 9 < 2
+    assert evaluate(zero, log.groundtruth)["nees_mean"] / 9 > 5
