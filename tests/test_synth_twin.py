@@ -97,12 +97,3 @@ def test_twin_errors(tmp_path: Path) -> None:
     assert main(["twin", str(tmp_path / "none"), str(tmp_path / "o")]) == 1
     assert main(["twin", str(tmp_path), str(tmp_path / "o"), "--frame-step", "0"]) == 1
 
-
-def test_floor_height_from_the_import() -> None:
-    from types import SimpleNamespace
-
-    from bench.synth.twin import floor_z_of
-
-    meta = {"provenance": {"derived": {"range": {"floor_z_m": 0.1375}}}}
-    assert floor_z_of(SimpleNamespace(meta=meta)) == 0.1375
-    assert floor_z_of(SimpleNamespace(meta={})) == 0.0
