@@ -16,6 +16,7 @@ back-end uses it as is (no eq. 16), still applying the frame chain.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -176,6 +177,9 @@ def merge_conf(defaults: Mapping[str, Any], overrides: Mapping[str, Any] | None,
         elif isinstance(default, float):
             ok = isinstance(value, int | float) and not isinstance(value, bool)
             value = float(value) if ok else value
+            if ok and math.isfinite(default) and not math.isfinite(value):
+                # a NaN from a YAML .nan or a JSON NaN would pass as a float
+                raise ParameterError(f"{owner}.{key} must be a finite number, got {value!r}")
         elif isinstance(default, int):
             ok = isinstance(value, int) and not isinstance(value, bool)
         elif default is None:

@@ -48,7 +48,7 @@ class Case:
     setup: Callable[[Ctx], list[str]]
     #: expected outcome: "error" (exit 1, one ``bench: error:`` line), "failed" (exit 3, a
     #: FAILED line), "flagged" (exit 0, a FLAGGED line), "warn" (exit 0, a warning line),
-    #: "argparse" (exit 2)
+    #: "argparse" (exit 2), "check" (bench check-method's exit 3, the failed check shown)
     outcome: str
     message: str
 
@@ -118,7 +118,8 @@ def check(case: Case, o: Outcome) -> str | None:
         return f"traceback {o.exc}"
     if "Traceback" in o.err:
         return "a traceback on stderr"
-    want = {"error": 1, "failed": 3, "flagged": 0, "warn": 0, "argparse": 2}[case.outcome]
+    want = {"error": 1, "failed": 3, "flagged": 0, "warn": 0, "argparse": 2,
+            "check": 3}[case.outcome]
     if o.code != want:
         return f"exit {o.code}, expected {want}: {o.summary()}"
     lines = [ln for ln in o.err.splitlines() if ln.strip()]
@@ -128,6 +129,8 @@ def check(case: Case, o: Outcome) -> str | None:
     tag = {"failed": "FAILED", "flagged": "FLAGGED"}.get(case.outcome)
     if tag and not any(tag in ln and case.message in ln for ln in lines):
         return f"no {tag} line with {case.message!r}: {lines}"
+    if case.outcome == "check":  # bench check-method prints its checks on stdout
+        return None if case.message in o.out else f"{case.message!r} not in {o.out[:300]!r}"
     if case.message not in o.err:
         return f"{case.message!r} not on stderr: {o.err.strip()[:400]}"
     return None
@@ -923,3 +926,135 @@ def _(ctx):
     _log(ctx, "b")
     return ["run", "--suite", str(ctx.tmp), "--logs", "nosuch", "--out", str(ctx.tmp / "out"),
             *FAST]
+
+
+@case("R_body_camera given as text", "new", "failed",
+      "calib.json: camera.R_body_camera must be a finite array of shape (3, 3)")
+def _(ctx):
+    log = _log(ctx)
+    _calib(log, "camera", "R_body_camera", "identity")
+    return _run(log, ctx)
+
+
+@case("calib.json without cx", "new", "failed", "calib.json: camera.cx is missing")
+def _(ctx):
+    log = _log(ctx)
+    _json(log / "calib.json", lambda d: d["camera"].pop("cx") and None)
+    return _run(log, ctx)
+
+
+@case("a 200-character log name", "new", "failed", "cannot name a file or folder (longer than")
+def _(ctx):
+    log = _log(ctx)
+    _json(log / "meta.json", lambda d: d.update(name="n" * 200))
+    return _run(log, ctx)
+
+
+@case("groundtruth.csv with only its header", "new", "failed", "groundtruth.csv: no data rows")
+def _(ctx):
+    log = _log(ctx)
+    p = log / "groundtruth.csv"
+    p.write_text(p.read_text().splitlines()[0] + "\n")
+    return _run(log, ctx)
+
+
+@case("a --suite that is a dangling symbolic link", "new", "error", "no such log folder")
+def _(ctx):
+    (ctx.tmp / "link").symlink_to(ctx.tmp / "gone")
+    return ["run", "--suite", str(ctx.tmp / "link"), *FAST]
+
+
+@case("a manifest whose name template needs a missing key", "new", "error",
+      "name template needs")
+def _(ctx):
+    (ctx.tmp / "m.yaml").write_text("name: \"{motion.nosuch}\"\ndefaults: {motion: {kind: "
+                                    "line1d, speed_mps: 0.5, duration_s: 1.0}}\n")
+    ctx.env["OFBENCH_CACHE"] = str(ctx.tmp / "cache")
+    return ["datasets", "generate", str(ctx.tmp / "m.yaml")]
+
+
+@case("a manifest with two logs of one name", "new", "error", "duplicate log names")
+def _(ctx):
+    (ctx.tmp / "m.yaml").write_text("defaults: {motion: {kind: line1d, speed_mps: 0.5, "
+                                    "duration_s: 1.0}}\nlogs:\n  - {name: x}\n  - {name: x}\n")
+    ctx.env["OFBENCH_CACHE"] = str(ctx.tmp / "cache")
+    return ["datasets", "generate", str(ctx.tmp / "m.yaml")]
+
+
+@case("a manifest path that is a folder", "new", "error", "no such suite manifest")
+def _(ctx):
+    (ctx.tmp / "d.yaml").mkdir()
+    return ["datasets", "generate", str(ctx.tmp / "d.yaml")]
+
+
+@case("a sweep grid without values", "new", "error", "--grid")
+def _(ctx):
+    log = _log(ctx)
+    return ["sweep", "--grid", "fpc.crop", "--suite", str(log), "--out", str(ctx.tmp / "s")]
+
+
+@case("a sweep grid value of the wrong type", "new", "error", "fpc.crop must be")
+def _(ctx):
+    log = _log(ctx)
+    return ["sweep", "--grid", "fpc.crop=big,small", "--suite", str(log), "--out",
+            str(ctx.tmp / "s")]
+
+
+@case("bench check-method of a class that is no estimator", "new", "check",
+      "FAIL  interface  unavailable: bench.errors:BenchError is not a "
+      "bench.estimator.VelocityEstimator subclass")
+def _(ctx):
+    return ["check-method", "bench.errors:BenchError"]
+
+
+@case("bench train of an unknown method", "new", "error", "unknown method 'nosuch'")
+def _(ctx):
+    return ["train", "nosuch"]
+
+
+@case("bench import euroc of an empty folder", "new", "error", "mav0")
+def _(ctx):
+    (ctx.tmp / "euroc").mkdir()
+    return ["import", "euroc", str(ctx.tmp / "euroc"), str(ctx.tmp / "dst")]
+
+
+@case("bench import folder with a mocap file that is no Motive CSV", "new", "error", "m.csv")
+def _(ctx):
+    import cv2
+
+    (ctx.tmp / "images").mkdir()
+    for i in range(3):
+        cv2.imwrite(str(ctx.tmp / "images" / f"{i}.png"), np.zeros((100, 160), np.uint8))
+    (ctx.tmp / "m.csv").write_text("a,b,c\n1,2,3\n")
+    return ["import", "folder", str(ctx.tmp / "images"), str(ctx.tmp / "dst"), "--mocap",
+            str(ctx.tmp / "m.csv"), "--rate", "30", "--calib", str(_calib_file(ctx))]
+
+
+@case("bench evaluate of an EuRoC CSV with a wrong header", "new", "error", "est.csv")
+def _(ctx):
+    log = _log(ctx)
+    (ctx.tmp / "est.csv").write_text("#time,x,y\n1,2,3\n")
+    return ["evaluate", str(log), str(ctx.tmp / "est.csv")]
+
+
+@case("bench report --html into a read-only folder", "new", "error", "report.html")
+def _(ctx):
+    run = _base_run(ctx)
+    return ["report", str(run), "--html", str(_read_only(ctx) / "report.html")]
+
+
+@case("bench report --diff where one run holds a broken result", "new", "warn",
+      "not a result (a JSON list, not an object); skipped")
+def _(ctx):
+    run = _base_run(ctx)
+    other = ctx.tmp / "other"
+    shutil.copytree(run, other)
+    _make_second_result(other, [1])
+    return ["report", "--diff", str(run), str(other)]
+
+
+@case("a --config JSON with NaN", "new", "error", "fusion.cam_floor_px must be")
+def _(ctx):
+    log = _log(ctx)
+    (ctx.tmp / "c.json").write_text('{"fusion": {"cam_floor_px": NaN}}')
+    return _run(log, ctx, "--config", str(ctx.tmp / "c.json"))
