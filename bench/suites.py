@@ -228,8 +228,12 @@ def flight_spec(d: dict[str, Any], *, base_dir: Path | None = None):
 def suite_specs(name: str) -> list:
     """The flight specs of suite ``name`` (a name or a manifest path)."""
     base = _manifest_path(name).resolve().parent
-    return [flight_spec(d, base_dir=base)
-            for d in expand_manifest(_load_manifest(name), suite_name(name))]
+    data = _load_manifest(name)
+    if "recordings" in data:  # real recordings, imported on first use (bench/recordings.py)
+        from bench.recordings import specs
+
+        return specs(data, suite_name(name))
+    return [flight_spec(d, base_dir=base) for d in expand_manifest(data, suite_name(name))]
 
 
 def _cached_key(folder: Path) -> str | None:
@@ -262,6 +266,10 @@ def suite_folder(name: str) -> Path:
     """Cache folder of a suite; a manifest path gets its own (two my_suite.yaml differ)."""
     from bench.synth import cache_root
 
+    if "recordings" in _load_manifest(name):  # never inside a checkout
+        from bench.recordings import cache_folder
+
+        return cache_folder(suite_name(name))
     if is_manifest_path(name):
         path = str(_manifest_path(name).resolve())
         return cache_root() / f"{suite_name(name)}-{hashlib.sha256(path.encode()).hexdigest()[:8]}"
@@ -313,6 +321,11 @@ def build_suite(name: str, *, force: bool = False, progress: bool = True,
 
     specs = _only(name, suite_specs(name), only)
     folder = suite_folder(name)
+    if "recordings" in _load_manifest(name):
+        from bench.recordings import build
+
+        with _lock(folder, verbose=progress):
+            return build(suite_name(name), specs, folder, force=force, progress=progress)
     out: list[Path] = []
     with _lock(folder, verbose=progress):
         for s in specs:  # inside the suite's cache folder, links resolved, or nothing runs
