@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The wheel outside the source tree (issue 28): build it, `twine check` it, install it with
-# the pinned CPU torch into a fresh venv, then run `bench datasets` and a short `bench run`
-# (one generated log of the built-in default suite, 30 frames, two methods) from a
-# temporary folder, with the cache in the user cache folder (XDG_CACHE_HOME, temporary).
+# the pinned CPU torch into a fresh venv, then run `bench datasets` and a short main job
+# (`bench run --methods all` on one generated log of the built-in default suite, 30
+# frames: every method, its weights read from the wheel) from a temporary folder, with
+# the cache in the user cache folder (XDG_CACHE_HOME, temporary).
 #
 #   bash scripts/wheel_smoke.sh            # uses .venv/bin/python to build and check
 set -euo pipefail
@@ -51,10 +52,12 @@ echo "== bench --version"
 "$work/venv/bin/bench" --version
 echo "== bench datasets"
 "$work/venv/bin/bench" datasets
-echo "== bench run (one log, 30 frames, fpc + orb_lk)"
+echo "== bench run --methods all (one log, 30 frames)"
 "$work/venv/bin/bench" run --suite default --logs line1d_0.5mps_normal --max-frames 30 \
-    --methods fpc,orb_lk --warmup 2 --out "$run/run" --no-progress
+    --methods all --warmup 2 --out "$run/run" --no-progress
 test -f "$XDG_CACHE_HOME/ofbench/default/line1d_0.5mps_normal/meta.json"
-"$work/venv/bin/python" -c "import pandas as pd; t = pd.read_csv('$run/run/results.csv'); \
-assert sorted(t.status) == ['ok', 'ok'], t[['method', 'status', 'error']]"
+"$work/venv/bin/python" -c "import pandas as pd; from bench.registry import discover; \
+t = pd.read_csv('$run/run/results.csv'); n = len(discover()); \
+assert len(t) == n and (t.status == 'ok').all(), t[['method', 'status', 'error']]; \
+print(f'{n} methods, {n} ok results')"
 echo "wheel smoke: ok in ${SECONDS} s (cache in the user cache folder $XDG_CACHE_HOME/ofbench)"
