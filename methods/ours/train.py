@@ -88,24 +88,44 @@ def _reference_flow(flight) -> tuple[Any, str]:
     return (ef, "exact") if ef is not None else (None, "")
 
 
-def log_source(path: Path, kind: str) -> Source:
-    """A v1 log as a source; refuses logs of the evaluation split."""
+def log_source(path: Path, kind: str, frames: tuple[int, int] | None = None, *,
+               allow_eval: bool = False) -> Source:
+    """A v1 log as a source; refuses logs of the evaluation split (unless
+    ``allow_eval``: for scoring only, never training).
+
+    ``frames``: ``(start, stop)``, only frames ``start .. stop-1`` of the log (a named
+    segment of a recording).
+    """
     from bench.logio import open_log
 
     flight = open_log(path)
     meta = flight.meta
     split = str(meta.get("split", "")).lower()
-    if split in ("eval", "evaluation", "test"):
+    if split in ("eval", "evaluation", "test") and not allow_eval:
         raise DatasetError(f"{path}: an evaluation-split log cannot be used for training")
     flow, ref = _reference_flow(flight)
     fp = json.dumps([str(Path(path).resolve()), meta.get("provenance"),
                      int(flight.frame_t_ns[0]), int(flight.frame_t_ns[-1]), len(flight), ref],
                     sort_keys=True, default=str)
     rate = meta.get("rates_hz", {}).get("camera", float("nan"))
+    if frames is not None:
+        lo, hi = max(0, frames[0]), min(len(flight), frames[1])
+        if hi - lo < 2:
+            raise DatasetError(f"{path}: frames {frames[0]}:{frames[1]} select fewer than "
+                               f"2 of its {len(flight)} frames")
+        if flow is not None:  # the reference flow maps log frame indices: not shifted
+            raise DatasetError(f"{path}: --log-frames is for logs without exact flow")
+        return Source(f"{flight.name}[{lo}:{hi}]", lambda i: flight.read_image(lo + i),
+                      hi - lo, json.dumps([fp, lo, hi]), kind, None, "",
+                      scene=str(meta.get("scene") or flight.name),
+                      phenomena=tuple(meta.get("phenomena", ())),
+                      speed_mps=float(meta.get("speed_mps") or float("nan")),  # None: imported
+                      rate_hz=float(rate), lighting=str(meta.get("lighting", "")),
+                      info={"frames": [lo, hi]})
     return Source(flight.name, flight.read_image, len(flight), fp, kind, flow, ref,
                   scene=str(meta.get("scene") or flight.name),
                   phenomena=tuple(meta.get("phenomena", ())),
-                  speed_mps=float(meta.get("speed_mps", float("nan"))),
+                  speed_mps=float(meta.get("speed_mps") or float("nan")),  # None: imported
                   rate_hz=float(rate), lighting=str(meta.get("lighting", "")))
 
 
@@ -121,7 +141,15 @@ def collect_sources(args: argparse.Namespace) -> list[Source]:
         from bench.suites import suite_logs  # the generator builds the suite on first use
 
         sources += [log_source(Path(p), "suite") for p in suite_logs(args.suite)]
-    sources += [log_source(Path(p), "log") for p in args.logs]
+    seg = None
+    if getattr(args, "log_frames", None):
+        try:
+            seg = tuple(int(v) for v in args.log_frames.split(":"))
+            assert len(seg) == 2
+        except (ValueError, AssertionError):
+            raise DatasetError(f"--log-frames: START:STOP expected, got "
+                               f"{args.log_frames!r}") from None
+    sources += [log_source(Path(p), "log", seg) for p in args.logs]
     sources += [euroc_source(Path(p)) for p in args.euroc]
     if len({s.scene for s in sources}) < 2:
         raise DatasetError(f"training needs at least 2 scenes (splits are by scene), got "
@@ -335,6 +363,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--logs", nargs="+", action="extend", default=[], metavar="DIR",
                    help="training-split log folders (format v1; imported logs get "
                         "forward-backward labels); repeatable")
+    p.add_argument("--log-frames", default="", metavar="START:STOP",
+                   help="use only frames START..STOP-1 of each --logs log (a named segment "
+                        "of a recording; the model card names it)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="weights file to write")
     p.add_argument("--folds", type=int, default=3,
                    help="grouped (by scene) cross-validation folds for the held-out report; "
