@@ -530,9 +530,9 @@ def format_result(res: CalibrationResult) -> str:
     att = ("as stated" if res.attitude_ok else
            f"{'conjugated, ' if res.conjugate else ''}then rotated by {_mat(res.R_att)}")
     lines.append(f"  ground-truth attitude convention: {att}")
+    nxt = f"; next best {c[1][0]:.2f} px" if len(c) > 1 else " (held: --fix mounting)"
     lines.append("  mounting R_body_camera, best axis-aligned: " + _mat(res.R_axis)
-                 + f" (median error {c[0][0]:.2f} px at its best offset; next best "
-                 f"{c[1][0]:.2f} px)" if len(c) > 1 else "")
+                 + f" (median error {c[0][0]:.2f} px at its best offset{nxt})")
     lines.append(f"  refined by {res.refine_deg:.2f} +- {res.refine_sigma_deg:.2f} deg: "
                  + _mat(res.R_body_camera, "+.4f"))
     lines.append(f"  {'parameter':<33} {'before':>10} {'estimate':>10} {'+- 1 sigma':>10}")
@@ -572,6 +572,43 @@ def consistent_frames(res: CalibrationResult) -> tuple[int, int] | None:
                 best = (run, i - 1)
             run = None
     return res.windows[best[0]]["first_frame"], res.windows[best[1]]["last_frame"] + 1
+
+
+def make_truth_case(path: str | Path, duration_s: float = 4.0) -> np.ndarray:
+    """A generated log whose calib.json is wrong the way a recording's is, for tests and
+    docs: a spiral through a k1 = -0.3 lens (240x160, f = 240 px, 30 Hz), its calib.json
+    stating the mounting turned by 90 degrees about z and off by a small rotation, a focal
+    length 5 % too long and no distortion, its ground truth stamped 20 ms late. Returns
+    the true mounting."""
+    from bench.synth.generate import FlightSpec, generate_log
+    from bench.synth.motion import MotionParams
+    from bench.synth.render import CameraParams
+
+    spec = FlightSpec(
+        name="calibrate_truth", scene="gravel", seed=5,
+        motion=MotionParams(kind="spiral", speed_mps=0.6, duration_s=duration_s,
+                            altitude_m=0.8, hover_s=0.3, ramp_s=0.5, spiral_dz_m=0.3,
+                            spiral_period_s=4.0, jitter_att_rad=0.03, seed=1),
+        camera=CameraParams(width=240, height=160, fx=240.0, fy=240.0, cx=120.0, cy=80.0,
+                            k1=-0.3, k2=0.0, rate_hz=30.0))
+    log = generate_log(spec, path)
+    doc = json.loads((log / "calib.json").read_text())
+    cam = doc["camera"]
+    R_true = np.array(cam["R_body_camera"])
+    cam["R_body_camera"] = (Rotation.from_euler("z", 90, degrees=True).as_matrix() @ R_true
+                            @ Rotation.from_rotvec([0.02, -0.015, 0.01]).as_matrix()).tolist()
+    cam["fx"], cam["fy"] = 1.05 * cam["fx"], 1.05 * cam["fy"]
+    cam["distortion"] = [0.0] * 5
+    (log / "calib.json").write_text(json.dumps(doc))
+    lines = (log / "groundtruth.csv").read_text().splitlines()
+    rows = [f"{int(t) + TRUTH_OFFSET_NS},{rest}"
+            for t, rest in (ln.split(",", 1) for ln in lines[1:])]
+    (log / "groundtruth.csv").write_text("\n".join([lines[0], *rows]) + "\n")
+    return R_true
+
+
+#: The truth case's injected mocap lateness (:func:`make_truth_case`).
+TRUTH_OFFSET_NS = 20_000_000
 
 
 def _backup(path: Path) -> Path:

@@ -94,7 +94,8 @@ class RecordingSpec:
                for a in self.import_args]
         if len(out) < 2:
             raise DatasetError(f"recording {self.name}: 'import' needs FORMAT and SRC")
-        return ["import", out[0], out[1], str(dst), *out[2:], "--force", "--no-progress"]
+        return ["import", out[0], out[1], str(dst), *out[2:], "--name", self.name, "--force",
+                "--no-progress"]
 
 
 def specs(manifest: dict[str, Any], suite: str) -> list[RecordingSpec]:

@@ -21,44 +21,13 @@ from bench.logio import open_log
 
 TRUTH_F_PX = 240.0
 TRUTH_K1 = -0.3
-OFFSET_NS = 20_000_000
-
-
-def _generate(path: Path, duration_s: float) -> Path:
-    from bench.synth.generate import FlightSpec, generate_log
-    from bench.synth.motion import MotionParams
-    from bench.synth.render import CameraParams
-
-    spec = FlightSpec(
-        name="calibrate_truth", scene="gravel", seed=5,
-        motion=MotionParams(kind="spiral", speed_mps=0.6, duration_s=duration_s,
-                            altitude_m=0.8, hover_s=0.3, ramp_s=0.5, spiral_dz_m=0.3,
-                            spiral_period_s=4.0, jitter_att_rad=0.03, seed=1),
-        camera=CameraParams(width=240, height=160, fx=TRUTH_F_PX, fy=TRUTH_F_PX, cx=120.0,
-                            cy=80.0, k1=TRUTH_K1, k2=0.0, rate_hz=30.0))
-    return generate_log(spec, path)
-
-
-def _perturb(log: Path) -> np.ndarray:
-    """Make calib.json and the ground-truth clock wrong; return the true mounting."""
-    doc = json.loads((log / "calib.json").read_text())
-    cam = doc["camera"]
-    R_true = np.array(cam["R_body_camera"])
-    cam["R_body_camera"] = (Rotation.from_euler("z", 90, degrees=True).as_matrix() @ R_true
-                            @ Rotation.from_rotvec([0.02, -0.015, 0.01]).as_matrix()).tolist()
-    cam["fx"], cam["fy"] = 1.05 * cam["fx"], 1.05 * cam["fy"]
-    cam["distortion"] = [0.0] * 5
-    (log / "calib.json").write_text(json.dumps(doc))
-    lines = (log / "groundtruth.csv").read_text().splitlines()
-    rows = [f"{int(t) + OFFSET_NS},{rest}" for t, rest in (ln.split(",", 1) for ln in lines[1:])]
-    (log / "groundtruth.csv").write_text("\n".join([lines[0], *rows]) + "\n")
-    return R_true
+OFFSET_NS = cal.TRUTH_OFFSET_NS
 
 
 @pytest.fixture(scope="module")
 def wrong_log(tmp_path_factory) -> tuple[Path, np.ndarray]:
-    log = _generate(tmp_path_factory.mktemp("cal") / "log", 4.0)
-    return log, _perturb(log)
+    log = tmp_path_factory.mktemp("cal") / "log"
+    return log, cal.make_truth_case(log)
 
 
 def test_axis_aligned_candidates():
