@@ -34,8 +34,14 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "rlof-sweep": "python scripts/rlof_sweep.py --doc",
                     "superpoint-scale": "python scripts/superpoint_scale.py --doc",
                     "distortion": "python scripts/distortion_table.py --doc",
+                    "real": "python scripts/real_table.py",
+                    **{f"calibrate-{n}": "python scripts/real_flights_doc.py"
+                       for n in ("truth", "naive", "real")},
                     "lk-shrink": "python scripts/lk_shrink.py --doc",
                     "imu-fit": "python scripts/fit_imu.py --doc docs/synthetic.md",
+                    "imu-ab": "python scripts/imu_ab.py --from-json docs/data/imu_ab.json "
+                    "--doc docs/synthetic.md",
+                    "sim-to-real": "python scripts/sim_to_real.py --doc docs/synthetic.md",
                     "bad-inputs": "python scripts/bad_inputs_table.py --before CHECKOUT "
                     "--write docs/bad_inputs.md",
                     **{f"fusion-{n}": "python scripts/fusion_calibrate.py render --doc "

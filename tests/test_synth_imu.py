@@ -141,6 +141,20 @@ def test_in_flight_log_states_its_spec(tmp_path: Path, monkeypatch: pytest.Monke
     assert ds.calib.imu == ImuSpec() and len(ds.imu.t_ns) > 4 * len(log.imu.t_ns)
 
 
+def test_imu_ab_block_is_its_json_rendered() -> None:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import imu_ab
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    from bench.report.snippet import blocks
+
+    text = {b.name: b.text for b in blocks(ROOT / "docs/synthetic.md")}["imu-ab"]
+    data = json.loads((ROOT / "docs/data/imu_ab.json").read_text())
+    assert text == imu_ab.render(data)
+    assert {r["case"] for r in data["rows"]} >= {"datasheet", "in_flight"}
+
+
 def test_imu_fit_block_is_the_package_file_rendered() -> None:
     sys.path.insert(0, str(ROOT / "scripts"))
     try:
