@@ -303,10 +303,13 @@ def _imu(spec: FlightSpec, motion, duration: float, rng: np.random.Generator):
 
 
 def generate_log(spec: FlightSpec, path: str | Path, *,
-                 progress: Callable[[int, int], None] | None = None) -> Path:
+                 progress: Callable[[int, int], None] | None = None,
+                 frame_times_s: np.ndarray | None = None) -> Path:
     """Render and write one log; returns its folder.
 
-    ``progress(done, total)`` is called after every frame.
+    ``progress(done, total)`` is called after every frame. ``frame_times_s``: the frames'
+    times (s from the flight's start, increasing) instead of the uniform clock at the
+    camera's rate (a twin of a real log, bench.synth.twin, keeps the real frame times).
     """
     _check(spec)
     from bench.synth import phenomena as ph
@@ -322,6 +325,14 @@ def generate_log(spec: FlightSpec, path: str | Path, *,
     if n_frames < 2:
         raise DatasetError(f"{spec.name}: flight too short for two frames")
     t_frames_ns = T0_NS + int(_FRAME_START_S * 1e9) + period_ns * np.arange(n_frames)
+    if frame_times_s is not None:
+        ft = np.asarray(frame_times_s, np.float64)
+        if (ft.ndim != 1 or len(ft) < 2 or (np.diff(ft) <= 0).any() or ft[0] < 0
+                or ft[-1] > duration):
+            raise DatasetError(f"{spec.name}: frame times must increase inside the flight "
+                               f"(0-{duration:.3f} s)")
+        t_frames_ns = T0_NS + np.round(ft * 1e9).astype(np.int64)
+        n_frames = len(t_frames_ns)
 
     scene, p_coarse = _scene(spec, motion, rng_ph)
     finest = p_coarse[:, 2].min() * 0.95 / cam.fx

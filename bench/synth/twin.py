@@ -19,8 +19,9 @@ smoothed: the real lens's vignetting, re-applied by the renderer where it matche
 undistorted (the log's calibration), divided by its own mean (the exposure changes) and
 projected onto the floor through its ground-truth pose (interpolated at the frame's
 timestamp) and the calibration (the plane homography, cv2.warpPerspective); a texel is
-the mean of the frames that see it (a few pixels of each frame's border left out), a
-texel no frame saw gets the mosaic's mean. The mosaic is only as sharp as the calibration
+the weighted mean of the frames that see it (a few pixels of each frame's border left
+out; a frame weighs less the more its estimated motion blur), a texel no frame saw gets
+the mosaic's mean. The mosaic is only as sharp as the calibration
 and the poses are right: a wrong mounting, scale or time offset blurs it, and the real
 frames' own motion blur stays in it.
 
@@ -36,16 +37,18 @@ Camera estimates (:func:`camera_estimates`):
 * brightness: the frames' median mean grey level (the renderer's AE target);
 * noise: the median of a Laplacian-type noise estimate (Immerkaer 1996) over the flattest
   8x8 blocks of the frames, turned into the renderer's read noise at that exposure and
-  brightness (shot noise at the renderer's light level is the floor of what it can do);
+  brightness; the shot noise at the renderer's light level is the least it can do
+  (below it, noise off, 8-bit quantisation only, where that is nearer);
 * vignetting: on when the mean frame's border-to-centre fall-off is nearer the
   renderer's cos^4 than flat.
 
-The twin's frames are those of the real log (the generator's uniform clock at the real
-median period, frames the real camera dropped dropped too), so every method sees the
-same frame gaps. Not taken from the real log: the real camera's auto-exposure changes
-(the twin holds the brightness), the camera's lever arm, the real IMU's errors (the
-twin's IMU is the generator's, drawn at the log's stated spec; ris_flight's own IMU is
-itself derived from mocap, see its meta.json), lighting beyond what the mosaic holds.
+The twin's frames are rendered at the real frames' times (``generate_log(...,
+frame_times_s)``; those within the replay's margins of the ground truth's ends), so every
+method sees the same frame gaps and stalls. Not taken from the real log: the real
+camera's auto-exposure changes (the twin holds the brightness), the camera's lever arm,
+the real IMU's errors (the twin's IMU is the generator's, drawn at the log's stated
+spec; ris_flight's own IMU is itself derived from mocap, see its meta.json), lighting
+beyond what the mosaic holds.
 """
 
 from __future__ import annotations
@@ -277,19 +280,28 @@ def twin_camera(log, est: dict, mosaic_mean_albedo: float):
     e_mean = mosaic_mean_albedo * LIGHT_EPS["normal"] * T
     sigma = est["noise_sigma_dn"]
     read_e = float(np.sqrt(max(sigma**2 * e_mean**2 / mu**2 - e_mean, 0.0)))
+    # Below the shot noise at this light the renderer cannot go; then noise off (8-bit
+    # quantisation only, 1/sqrt(12) grey levels) where that is nearer the estimate.
+    shot_dn = mu / np.sqrt(e_mean)
+    noise = abs(shot_dn - sigma) <= abs(1 / np.sqrt(12) - sigma) or read_e > 0
     return CameraParams(width=c.width, height=c.height, fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy,
                         k1=dist[0], k2=dist[1], p1=dist[2], p2=dist[3], k3=dist[4],
                         rate_hz=round(rate, 3),
-                        vignetting=est["vignetting"]["vignetting"],
+                        vignetting=est["vignetting"]["vignetting"], noise=bool(noise),
                         full_well_e=round(255.0 * e_mean / mu, 3),
                         read_noise_e=round(read_e, 3), ae_target=round(mu / 255.0, 4),
                         exposure_min_s=round(T, 6), exposure_max_s=round(T, 6),
                         R_body_camera=np.asarray(c.R_body_camera).round(12).tolist())
 
 
-def build_mosaic(log, out_png: Path, *, floor_m: float = 0.0, texel_m: float = 0.002,
-                 frame_step: int = 4, border_px: int = 4) -> dict:
-    """Write the floor mosaic of ``log`` (16-bit PNG + JSON); returns the JSON's content."""
+def build_mosaic(log, out_png: Path, *, floor_m: float = 0.0, texel_m: float = 0.001,
+                 frame_step: int = 4, border_px: int = 4, exposure_s: float = 0.0,
+                 blur_ref_px: float = 1.0) -> dict:
+    """Write the floor mosaic of ``log`` (16-bit PNG + JSON); returns the JSON's content.
+
+    Each frame weighs ``1 / (1 + (b / blur_ref_px)^2)``, ``b`` its motion blur (image
+    speed x ``exposure_s``): the sharp frames make the texture, the blurred ones fill in.
+    """
     cam = log.calib.camera
     K = cam.K
     idx = np.arange(0, len(log), frame_step)
@@ -320,6 +332,8 @@ def build_mosaic(log, out_png: Path, *, floor_m: float = 0.0, texel_m: float = 0
     valid[border_px:-border_px, border_px:-border_px] = 1
     if maps is not None:  # the undistorted image's own invalid border
         valid = cv2.remap(valid, *maps, cv2.INTER_NEAREST)
+    blur_px = image_speed_px_s(log, idx, floor_m)[0] * exposure_s
+    weight = 1.0 / (1.0 + (blur_px / blur_ref_px) ** 2)
     n_used = 0
     for k, i in enumerate(idx.tolist()):
         if c_w[k, 2] <= 0.02:
@@ -335,13 +349,13 @@ def build_mosaic(log, out_png: Path, *, floor_m: float = 0.0, texel_m: float = 0
         warped = cv2.warpPerspective(img / m, H, (n_xy[0], n_xy[1]), flags=flags)
         w = cv2.warpPerspective(valid.astype(np.float32), H, (n_xy[0], n_xy[1]),
                                 flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
-        acc += warped * w
-        cnt += w
+        acc += warped * (w * weight[k])
+        cnt += w * weight[k]
         n_used += 1
     seen = cnt > 0
     if seen.mean() < 0.05:
         raise DatasetError(f"{log.path}: the frames cover almost none of the floor mosaic")
-    mosaic = np.where(seen, acc / np.maximum(cnt, 1), 0.0)
+    mosaic = np.where(seen, acc / np.maximum(cnt, 1e-9), 0.0)
     # Relative brightness -> albedo: the frames' mean at about the generator's mid-grey.
     mosaic = np.clip(mosaic * _ALBEDO_MEAN, 0.0, 1.0)
     mosaic[~seen] = mosaic[seen].mean()
@@ -350,7 +364,8 @@ def build_mosaic(log, out_png: Path, *, floor_m: float = 0.0, texel_m: float = 0
     meta = {"texel_m": texel_m, "x0_m": float(lo[0]), "y0_m": float(lo[1]),
             "size_px": [int(n_xy[0]), int(n_xy[1])], "frames_used": n_used,
             "floor_z_m": floor_m, "coverage": round(float(seen.mean()), 4),
-            "frames_per_texel_median": float(np.median(cnt[seen])),
+            "weight_per_texel_median": float(np.median(cnt[seen])),
+            "blur_px_median": float(np.median(blur_px)),
             "mean_albedo": round(float(mosaic.mean()), 4)}
     out_png.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
     return meta
@@ -379,36 +394,6 @@ def twin_spec(log, out: Path, mosaic_png: Path, camera, floor_m: float = 0.0):
                       scene=f"mosaic:{mosaic_png}", camera=camera, imu=replace(cal.imu),
                       range=replace(cal.range), mocap_rate_hz=float(cal.mocap.rate_hz),
                       phenomena=(), seed=0)
-
-
-def keep_real_frames(twin_dir: Path, real_t_ns_on_twin_clock: np.ndarray) -> dict:
-    """Drop the twin's frames the real camera did not deliver (its dropped frames): keep the
-    twin frame nearest each real frame (within a quarter period) in frames.csv and the
-    per-frame arrays of truth.npz; the dropped frames' images are deleted."""
-    from bench.logio import TRUTH_FILE, read_truth, write_truth
-
-    p = twin_dir / "frames.csv"
-    lines = p.read_text().splitlines()
-    rows = lines[1:]
-    t = np.array([int(r.split(",", 1)[0]) for r in rows], np.int64)
-    period = float(np.median(np.diff(t)))
-    j = np.clip(np.searchsorted(t, real_t_ns_on_twin_clock), 1, len(t) - 1)
-    j = np.where(np.abs(t[j - 1] - real_t_ns_on_twin_clock) < np.abs(t[j] -
-                 real_t_ns_on_twin_clock), j - 1, j)
-    ok = np.abs(t[j] - real_t_ns_on_twin_clock) < 0.25 * period
-    keep = np.unique(j[ok])
-    drop = np.setdiff1d(np.arange(len(t)), keep)
-    p.write_text("\n".join([lines[0], *[rows[k] for k in keep]]) + "\n")
-    for k in drop:
-        (twin_dir / rows[k].split(",", 1)[1]).unlink(missing_ok=True)
-    truth = read_truth(twin_dir)
-    if truth is not None:
-        n = len(truth["frame_t_ns"])
-        write_truth(twin_dir / TRUTH_FILE, {k: (v[keep] if v.ndim and len(v) == n else v)
-                                            for k, v in truth.items()})
-    return {"twin_frames_rendered": int(len(t)), "twin_frames_kept": int(len(keep)),
-            "real_frames": int(len(real_t_ns_on_twin_clock)),
-            "real_frames_unmatched": int((~ok).sum())}
 
 
 def _band(x: np.ndarray) -> np.ndarray:
@@ -448,7 +433,7 @@ def fidelity(real, twin, real_minus_twin_ns: int, *, n: int = 60) -> dict:
             "noise_sigma_dn_real": noise_sigma_dn(r), "noise_sigma_dn_twin": noise_sigma_dn(t)}
 
 
-def build_twin(real_log: str | Path, out: str | Path, *, texel_m: float = 0.002,
+def build_twin(real_log: str | Path, out: str | Path, *, texel_m: float = 0.001,
                frame_step: int = 4, keep_gaps: bool = True, progress=None) -> Path:
     """Mosaic, camera estimates, trajectory, ``twin.json`` and the rendered twin log
     ``OUT/<name>_twin`` (its frames at the real log's frame times when ``keep_gaps``)."""
@@ -462,10 +447,10 @@ def build_twin(real_log: str | Path, out: str | Path, *, texel_m: float = 0.002,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     floor_m = floor_z_m(log)
+    est = camera_estimates(log, floor_m)
     mosaic_png = (out / "floor_mosaic.png").resolve()
     mosaic = build_mosaic(log, mosaic_png, floor_m=floor_m, texel_m=texel_m,
-                          frame_step=frame_step)
-    est = camera_estimates(log, floor_m)
+                          frame_step=frame_step, exposure_s=est["exposure"]["exposure_s"])
     camera = twin_camera(log, est, mosaic["mean_albedo"])
     spec = twin_spec(log, out.resolve(), mosaic_png, camera, floor_m)
     # The twin's clock starts at the replay window's start (kept FIT_PAD_S inside the
@@ -476,9 +461,19 @@ def build_twin(real_log: str | Path, out: str | Path, *, texel_m: float = 0.002,
            "camera_estimates": est, "real_t_ns_minus_twin_t_ns": real_minus_twin_ns,
            "imu": {"source": log.calib.imu.model, "twin": "drawn by the generator at the "
                    "real log's stated spec"}, "spec": spec.to_dict()}
-    path = generate_log(spec, out / spec.name, progress=progress)
-    if keep_gaps:
-        doc["frames"] = keep_real_frames(path, log.frame_t_ns - real_minus_twin_ns)
+    frame_times_s = None
+    if keep_gaps:  # the real frames' times on the twin's clock (T0_NS: window start)
+        from bench.synth.replay import ReplayMotion
+
+        ft = (log.frame_t_ns - real_minus_twin_ns - T0_NS) * 1e-9
+        # Frames the replay cannot fly (within its margins of the ground truth's ends).
+        inside = (ft >= _EDGE_S / 2) & (ft <= ReplayMotion(spec.motion).duration_s - _EDGE_S / 2)
+        frame_times_s = ft[inside]
+        doc["frames"] = {"real": int(len(ft)), "twin": int(inside.sum()),
+                         "real_outside_twin": int((~inside).sum()),
+                         "at": "the real frames' times"}
+    path = generate_log(spec, out / spec.name, progress=progress,
+                        frame_times_s=frame_times_s)
     doc["fidelity"] = fidelity(log, open_log(path), real_minus_twin_ns)
     (out / "twin.json").write_text(json.dumps(doc, indent=1) + "\n")
     return path
