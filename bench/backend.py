@@ -125,6 +125,11 @@ DEFAULT_BACKEND_CONF: dict[str, Any] = {
     "cam_adapt_window_s": 1.0,
     "cam_adapt_min_n": 5,
     "cam_adapt_max": 100.0,
+    # the NIS quantile matched to the chi-square's (0.5: the median); center: fit the
+    # innovations' scatter about the window's median instead of the innovations (misses
+    # the slow part of the error that R includes: off)
+    "cam_adapt_quantile": 0.5,
+    "cam_adapt_center": False,
     # Student-t weighting of accepted camera updates (dof nu; 0: off): R / w with
     # w = min(1, (nu + m) / (nu + NIS)), so a large innovation inside the gate is
     # down-weighted instead of taken at full weight or dropped
@@ -204,6 +209,8 @@ def resolve_conf(log: FlightLog, conf: Mapping | None) -> dict[str, Any]:
     if c["cam_adapt_window_s"] <= 0 or c["cam_adapt_min_n"] < 1 or c["cam_adapt_max"] < 1:
         raise ParameterError("fusion.cam_adapt_window_s must be > 0, cam_adapt_min_n >= 1 "
                              "and cam_adapt_max >= 1")
+    if not 0.0 < c["cam_adapt_quantile"] < 1.0:
+        raise ParameterError("fusion.cam_adapt_quantile must lie in (0, 1)")
     if c["cam_robust_dof"] < 0:
         raise ParameterError(f"fusion.cam_robust_dof must be >= 0, got {c['cam_robust_dof']}")
     for key in ("cam_floor_px", "cam_default_px"):
@@ -511,14 +518,16 @@ class _CamScale:
     (calibrated on other images). The innovations say by how much: over the camera
     updates of the last ``cam_adapt_window_s`` seconds (accepted or not; this one
     included), each with its innovation ``y_i`` and the state's share ``A_i = H P H^T``
-    at its time, ``lambda`` is the scale under which the **median** of
-    ``y_i^T (A_i + lambda R_i)^-1 y_i`` is the chi-square median of the update's dof
+    at its time, ``lambda`` is the scale under which the **median** (the
+    ``cam_adapt_quantile``) of ``y_i^T (A_i + lambda R_i)^-1 y_i`` is the chi-square's
     (a windowed innovation-covariance estimate, as Mohamed & Schwarz 1999 adapt ``R``,
     with the median so that a minority of gross outliers does not set it; they stay for
     the gate). With the bias states ``R_i`` enters twice, as the white part
     ``(1 - f) R`` and through ``L = sqrt(f lambda) L_0`` in ``H``:
     ``S = A + sqrt(lambda) (B + B^T) + lambda D``, ``B = H_x P_xb L_0^T``,
     ``D = L_0 P_bb L_0^T + (1 - f) R``, ``y = y_0 - sqrt(lambda) L_0 beta``.
+    ``cam_adapt_center``: the scatter of the ``y_i`` about their median instead (blind
+    to the slow part of the error, which ``R`` includes; off).
 
     One-sided, ``1 <= lambda <= cam_adapt_max``: the reported covariance carries the
     frame-to-frame correlation factor and the bias states' share, so a well-calibrated
@@ -536,6 +545,8 @@ class _CamScale:
         self.hist: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                               np.ndarray]] = []
         self._median: dict[int, float] = {}
+        self.q = float(c["cam_adapt_quantile"])
+        self.center = bool(c["cam_adapt_center"])
 
     def forget(self) -> None:
         """After a forced update (gating recovery): the run of rejections measured the
@@ -564,7 +575,7 @@ class _CamScale:
             return 1.0
         m = len(y0)
         if m not in self._median:
-            self._median[m] = float(chi2.median(m))
+            self._median[m] = float(chi2.ppf(self.q, m))
         target = self._median[m]
         _, y0s, gs, As, Bs, Ds = (np.array(x) for x in zip(*self.hist, strict=True))
         n = len(y0s)
@@ -572,10 +583,12 @@ class _CamScale:
         def med_nis(log_lam: float) -> float:
             r = np.exp(0.5 * log_lam)
             y = y0s - r * gs
-            y = y - np.median(y, axis=0)  # the scatter, not a run of offsets (gate's)
+            if self.center:
+                y = y - np.median(y, axis=0)  # the scatter, not a run of offsets (gate's)
             S = As + r * Bs + r * r * Ds
             nis = np.einsum("ni,ni->n", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
-            return float(np.median(nis)) * n / (n - 1)  # one centre fitted
+            dof_fix = n / (n - 1) if self.center else 1.0  # one centre fitted
+            return float(np.quantile(nis, self.q)) * dof_fix
 
         if med_nis(0.0) <= target:
             return 1.0

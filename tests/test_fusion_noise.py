@@ -207,12 +207,22 @@ def test_gate_rejects_a_jump_counts_it_and_recovers():
     bad = [m if k < 50 else Measurement(t_ns=m.t_ns, valid=True,
                                         v_camera_mps=np.asarray(m.v_camera_mps) + [1.0, 0.0])
            for k, m in enumerate(ms)]
-    on = run_backend(log, bad, {**CONSISTENT, "gating": True, "gating_recover_n": 5})
+    # the gate's recovery alone (the covariance as reported)
+    on = run_backend(log, bad, {**CONSISTENT, "gating": True, "gating_recover_n": 5,
+                                "cam_adapt": False})
     st = on.stats
     assert st["n_cam_rejected"] >= 5 and st["n_cam_forced"] >= 1
     assert st["n_cam_updates"] + st["n_cam_rejected"] == len(ms) - 1
     # recovered: the estimate follows the (shifted) measurements by the end
     assert abs(on.estimate.v_world_mps[-1] - on.v_world_meas_mps[-1])[:2].max() < 0.3
+    # with the adaptive scale too: recovered, but the IMU keeps contradicting the shifted
+    # camera, which the scale reads as camera noise (up to a few times the variance), so
+    # the filter follows it more loosely: within 0.3 m/s over the last second
+    ad = run_backend(log, bad, {**CONSISTENT, "gating": True, "gating_recover_n": 5})
+    assert ad.stats["n_cam_forced"] >= 1 and ad.stats["n_cam_rejected"] >= 5
+    gap = (ad.estimate.v_world_mps - ad.v_world_meas_mps)[-25:, :2]
+    assert np.abs(np.nanmean(gap, axis=0)).max() < 0.3, gap
+    assert np.nanmax(ad.cam_scale) < 10
     g = gate_metrics(st)
     assert g["n_cam_rejected"] == st["n_cam_rejected"]
     assert g["cam_reject_frac"] == pytest.approx(st["n_cam_rejected"] / (len(ms) - 1))
