@@ -58,7 +58,24 @@ def _log_tags(meta: Mapping[str, Any]) -> dict[str, Any]:
     rate = (meta.get("rates_hz") or {}).get("camera")
     if rate is not None:
         tags["camera_hz"] = float(rate)
+    tags["imu"] = _imu_tag(meta)
     return tags
+
+
+def _imu_tag(meta: Mapping[str, Any]) -> str:
+    """Where the log's IMU comes from: a synthetic profile, recorded, or derived from mocap
+    (tables name it: a fused comparison depends on how noisy the IMU is)."""
+    model = meta.get("imu_model") or {}
+    if model.get("source") == "recorded":
+        return "recorded"
+    if model.get("profile"):
+        return str(model["profile"])
+    prov = meta.get("provenance") or {}
+    derived = prov.get("derived") or {}
+    if {"gyro", "accel"} & set(derived):
+        return "derived from mocap"
+    # the generator before IMU profiles had only the datasheet model
+    return "datasheet" if prov.get("generator") == "bench.synth" else "recorded"
 
 
 @dataclass
