@@ -43,23 +43,43 @@ def load(run: Path) -> dict[str, dict]:
         m = r.get("metrics") or {}
         out[r["method"]["name"]] = {
             "raw": m.get("meas_vel_rmse_mps"), "fused": m.get("vel_rmse_mps"),
+            "valid": (r.get("features") or {}).get("valid_frac"),
             "status": r.get("status"), "n_frames": (r.get("log") or {}).get("n_frames"),
-            "log": (r.get("log") or {}).get("name"),
+            "log": Path((r.get("log") or {}).get("path") or "?").name,
             "commit": (r.get("machine") or {}).get("git_commit"),
             "date": str((r.get("machine") or {}).get("date", ""))[:10],
             "error": (r.get("error") or "")[:80] if isinstance(r.get("error"), str) else ""}
     return out
 
 
-def compare(real: dict[str, dict], twin: dict[str, dict]) -> dict:
-    """Per-method ratios and the rank agreements (raw and fused) over the methods ok in
-    both runs."""
+#: A raw RMSE over fewer valid frames than this says little (ranked apart).
+MIN_VALID = 0.5
+
+
+def _agreement(rows: list[dict], key: str) -> dict:
     from scipy.stats import kendalltau
 
+    ok = [r for r in rows if r[f"ratio_{key}"] is not None]
+    out: dict = {"tau": None, "p": None, "n": len(ok)}
+    if len(ok) >= 3:
+        res = kendalltau([r[f"real_{key}"] for r in ok], [r[f"twin_{key}"] for r in ok])
+        out.update(tau=float(res.statistic), p=float(res.pvalue))
+    ratios = np.array([r[f"ratio_{key}"] for r in ok], float)
+    fold = np.maximum(ratios, 1 / ratios) if len(ratios) else ratios
+    out["within_target"] = int((fold <= RATIO_TARGET).sum())
+    out["within_moonshot"] = int((fold <= RATIO_MOONSHOT).sum())
+    out["fold_median"] = float(np.median(fold)) if len(fold) else None
+    return out
+
+
+def compare(real: dict[str, dict], twin: dict[str, dict]) -> dict:
+    """Per-method ratios and the rank agreements (raw and fused) over the methods ok in
+    both runs, and over those that also measured at least :data:`MIN_VALID` of the frames
+    on both."""
     rows = []
     for name in sorted(set(real) | set(twin)):
         a, b = real.get(name, {}), twin.get(name, {})
-        row = {"method": name}
+        row = {"method": name, "real_valid": a.get("valid"), "twin_valid": b.get("valid")}
         for key in ("raw", "fused"):
             ra = a.get(key) if a.get("status") == "ok" else None
             tb = b.get(key) if b.get("status") == "ok" else None
@@ -67,19 +87,9 @@ def compare(real: dict[str, dict], twin: dict[str, dict]) -> dict:
             row[f"ratio_{key}"] = (ra / tb) if ra is not None and tb else None
         row["real_status"], row["twin_status"] = a.get("status", "-"), b.get("status", "-")
         rows.append(row)
-    taus = {}
-    for key in ("raw", "fused"):
-        ok = [r for r in rows if r[f"ratio_{key}"] is not None]
-        if len(ok) >= 3:
-            res = kendalltau([r[f"real_{key}"] for r in ok], [r[f"twin_{key}"] for r in ok])
-            taus[key] = {"tau": float(res.statistic), "p": float(res.pvalue), "n": len(ok)}
-        else:
-            taus[key] = {"tau": None, "p": None, "n": len(ok)}
-        ratios = np.array([r[f"ratio_{key}"] for r in ok], float)
-        fold = np.maximum(ratios, 1 / ratios) if len(ratios) else ratios
-        taus[key]["within_target"] = int((fold <= RATIO_TARGET).sum())
-        taus[key]["within_moonshot"] = int((fold <= RATIO_MOONSHOT).sum())
-        taus[key]["fold_median"] = float(np.median(fold)) if len(fold) else None
+    taus = {key: _agreement(rows, key) for key in ("raw", "fused")}
+    well = [r for r in rows if min(r["real_valid"] or 0, r["twin_valid"] or 0) >= MIN_VALID]
+    taus.update({f"{key}_valid": _agreement(well, key) for key in ("raw", "fused")})
     return {"rows": rows, "agreement": taus}
 
 
@@ -119,19 +129,26 @@ def render(real_run: Path, twin_run: Path) -> str:
                   f"sharpness ratio {fi['sharpness_twin_over_real_median']:.2f}, noise "
                   f"{fi['noise_sigma_dn_twin']:.2f} vs {fi['noise_sigma_dn_real']:.2f}. IMU: "
                   f"real `{d['imu']['source']}`, twin {d['imu']['twin']}.", ""]
-    lines += ["| Method | Real raw (m/s) | Twin raw (m/s) | Real / twin raw | Real fused (m/s) "
-              "| Twin fused (m/s) | Real / twin fused |",
-              "|:---|---:|---:|---:|---:|---:|---:|"]
+    lines += ["| Method | Valid real / twin | Real raw (m/s) | Twin raw (m/s) | Real / twin raw "
+              "| Real fused (m/s) | Twin fused (m/s) | Real / twin fused |",
+              "|:---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in c["rows"]:
         def cell(key: str, side: str, r: dict = r) -> str:
             st = r[f"{side}_status"]
             return _f(r[f"{side}_{key}"]) if r[f"{side}_{key}"] is not None else (
                 "-" if st == "-" else str(st))
-        lines.append(f"| `{r['method']}` | {cell('raw', 'real')} | {cell('raw', 'twin')} | "
+        valid = " / ".join("-" if r[f"{side}_valid"] is None else
+                           f"{100 * r[f'{side}_valid']:.0f} %" for side in ("real", "twin"))
+        lines.append(f"| `{r['method']}` | {valid} | {cell('raw', 'real')} | "
+                     f"{cell('raw', 'twin')} | "
                      f"{_f(r['ratio_raw'], 2)} | {cell('fused', 'real')} | "
                      f"{cell('fused', 'twin')} | {_f(r['ratio_fused'], 2)} |")
     lines.append("")
-    for key, what in (("raw", "camera measurement alone"), ("fused", "EKF estimate")):
+    for key, what in (("raw", "camera measurement alone"), ("fused", "EKF estimate"),
+                      ("raw_valid", f"camera measurement, methods valid on >= "
+                                    f"{100 * MIN_VALID:.0f} % of frames on both"),
+                      ("fused_valid", f"EKF estimate, methods valid on >= "
+                                      f"{100 * MIN_VALID:.0f} % of frames on both")):
         a = c["agreement"][key]
         lines.append(f"- {what} ({key}): Kendall tau of the ranking {_f(a['tau'], 2)} "
                      f"(p {_f(a['p'], 3)}, {a['n']} methods; target >= {TAU_TARGET}); "
@@ -141,8 +158,10 @@ def render(real_run: Path, twin_run: Path) -> str:
     lines.append("")
     lines.append("Velocity RMSE: planar, over the whole log, raw = the camera's velocity "
                  "measurement before fusion, fused = the EKF's; ratio = real / twin (> 1: "
-                 "the real log is harder than its twin). A method that fails or needs exact "
-                 "flow (`sel_oracle`: none on a real log) has no ratio.")
+                 "the real log is harder than its twin); raw RMSE over the frames with a "
+                 "valid measurement (Valid: their share), fused over all. A method that "
+                 "fails or needs exact flow (`sel_oracle`: none on a real log) has no "
+                 "ratio.")
     return "\n".join(lines) + "\n"
 
 

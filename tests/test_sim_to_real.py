@@ -17,10 +17,12 @@ s2r = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(s2r)
 
 
-def _store(run: Path, rmse: dict[str, tuple[float, float] | None]) -> Path:
+def _store(run: Path, rmse: dict[str, tuple[float, float] | None],
+           valid: dict[str, float] | None = None) -> Path:
     (run / "results").mkdir(parents=True)
     for k, (name, v) in enumerate(rmse.items()):
         r = {"method": {"name": name}, "trial": 0, "status": "ok" if v else "failed",
+             "features": {"valid_frac": (valid or {}).get(name, 1.0)} if v else {},
              "log": {"name": run.name, "n_frames": 300},
              "machine": {"git_commit": "abc", "date": "2026-12-24T00:00:00"},
              "metrics": {"meas_vel_rmse_mps": v[0], "vel_rmse_mps": v[1]} if v else {}}
@@ -32,7 +34,8 @@ def test_ratios_and_ranking(tmp_path: Path) -> None:
     real = _store(tmp_path / "real", {"a": (0.3, 0.1), "b": (0.6, 0.2), "c": (0.9, 0.3),
                                       "d": (1.2, 0.4), "oracle": None})
     twin = _store(tmp_path / "twin", {"a": (0.1, 0.1), "b": (0.2, 0.22), "c": (0.3, 0.21),
-                                      "d": (0.4, 0.4), "oracle": (0.05, 0.05)})
+                                      "d": (0.4, 0.4), "oracle": (0.05, 0.05)},
+                  valid={"d": 0.1})
     c = s2r.compare(s2r.load(real), s2r.load(twin))
     rows = {r["method"]: r for r in c["rows"]}
     assert rows["a"]["ratio_raw"] == pytest.approx(3.0)
@@ -43,8 +46,12 @@ def test_ratios_and_ranking(tmp_path: Path) -> None:
     assert raw["within_target"] == 0  # every raw ratio is 3x
     assert fused["tau"] == pytest.approx(2 / 3)  # b and c swapped
     assert fused["within_target"] == 4 and fused["within_moonshot"] == 3  # c: 1.43x
+    # d measured on 10 % of the twin's frames: left out of the well-measured ranking.
+    assert c["agreement"]["fused_valid"]["n"] == 3
+    assert c["agreement"]["fused_valid"]["tau"] == pytest.approx(1 / 3)
     text = s2r.render(real, twin)
-    assert "| `a` | 0.300 | 0.100 | 3.00 |" in text and "| `oracle` | failed |" in text
+    assert "| `a` | 100 % / 100 % | 0.300 | 0.100 | 3.00 |" in text
+    assert "| `d` | 100 % / 10 % |" in text and "| `oracle` | - / 100 % | failed |" in text
 
 
 def test_committed_block_is_what_the_stored_runs_render() -> None:

@@ -31,8 +31,9 @@ Camera estimates (:func:`camera_estimates`):
   of its centre over its squared mean) against its image speed (px/s, from the mocap
   poses through the calibration); the blur a length ``L`` does to this floor is measured
   on the slowest frames by blurring them (a box along the motion, as the renderer's
-  sub-frames), and the exposure is the ``T`` whose blur lengths ``speed x T`` best
-  explain the frames' log sharpness (least squares, log depth as a covariate: a higher
+  sub-frames; the frames' noise added back after the blur, as the camera does), and
+  the exposure is the ``T`` whose blur lengths ``speed x T`` best explain the frames'
+  log sharpness (least squares, log depth as a covariate: a higher
   camera sees a finer floor; ``exposure_range_s``: the ``T`` within 2 % of the best);
 * brightness: the frames' median mean grey level (the renderer's AE target);
 * noise: the median of a Laplacian-type noise estimate (Immerkaer 1996) over the flattest
@@ -172,14 +173,24 @@ def noise_sigma_dn(images: list[np.ndarray], *, block: int = 8, flat_frac: float
     return float(np.median(est[flat]))
 
 
-def _blur_response(slow: list[np.ndarray], lengths: np.ndarray) -> np.ndarray:
+def _blur_response(slow: list[np.ndarray], lengths: np.ndarray, noise_dn: float
+                   ) -> np.ndarray:
     """Mean sharpness of the ``slow`` frames blurred by each length, relative to unblurred
-    (4 directions: the floor's texture need not be isotropic)."""
+    (4 directions: the floor's texture need not be isotropic). The camera adds its noise
+    after the blur, so ``noise_dn`` of noise is added back to each blurred frame: blurring
+    a frame's own noise away would credit the blur with the noise's share of the
+    Laplacian (without it a 12 ms exposure was found as 6 ms)."""
+    rng = np.random.default_rng(0)
     base = np.array([sharpness(s) for s in slow])
     out = []
     for L in lengths:
-        r = [sharpness(_box_blur(s, L, a)) / b for s, b in zip(slow, base, strict=True)
-             for a in np.deg2rad([0, 45, 90, 135])]
+        r = []
+        for s, b in zip(slow, base, strict=True):
+            for a in np.deg2rad([0, 45, 90, 135]):
+                blurred = _box_blur(s, L, a) if L > 0 else s
+                if L > 0 and noise_dn > 0:
+                    blurred = blurred + rng.normal(0.0, noise_dn, s.shape).astype(np.float32)
+                r.append(sharpness(blurred) / b)
         out.append(float(np.mean(r)))
     return np.array(out)
 
@@ -194,6 +205,7 @@ def exposure_from_blur(log, floor_m: float, *, n_frames: int = 160) -> dict:
         raise DatasetError(f"{log.path}: too few frames above the floor to fit the exposure")
     idx, speed, depth = idx[ok], speed[ok], depth[ok]
     imgs = [log.read_image(int(i)).astype(np.float32) for i in idx]
+    noise_dn = noise_sigma_dn([im.astype(np.uint8) for im in imgs[:: max(1, len(imgs) // 40)]])
     s = np.array([sharpness(im) for im in imgs])
     y = np.log(np.maximum(s, 1e-12))
     order = np.argsort(speed)
@@ -201,7 +213,7 @@ def exposure_from_blur(log, floor_m: float, *, n_frames: int = 160) -> dict:
     rate = float(1e9 / np.median(np.diff(log.frame_t_ns)))
     grid = _T_GRID_S[np.less_equal(_T_GRID_S, 0.95 / rate)]
     lengths = np.arange(0.0, float(speed.max() * grid[-1]) + 1.0, 0.5)
-    logf = np.log(_blur_response(slow, lengths))
+    logf = np.log(_blur_response(slow, lengths, noise_dn))
     X = np.c_[np.ones(len(idx)), np.log(depth)]
     cost = []
     for T in grid:
