@@ -97,3 +97,38 @@ def test_the_card_blocks_are_what_the_records_render() -> None:
     if lad.REAL_JSON.is_file():
         i, j = card.index(lad.REAL_BEGIN) + len(lad.REAL_BEGIN), card.index(lad.REAL_END)
         assert card[i:j].lstrip("\n") == lad.real_table(json.loads(lad.REAL_JSON.read_text()))
+
+
+def test_blurred_copy_keeps_the_flow_and_blurs_the_frames() -> None:
+    from methods.ours.train import blurred
+
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (40, 50)).astype(np.uint8)
+    flow = object()
+    src = Source("f", lambda i: img, 3, "fp", "suite", flow, "exact", scene="S")
+    b = blurred(src, 1.5)
+    assert (b.flow, b.ref, b.scene, b.n_frames) == (flow, "exact", "S", 3)
+    assert b.fingerprint != src.fingerprint and "defocus" in b.phenomena
+    assert b.read(0).shape == img.shape and b.read(0).std() < 0.5 * img.std()
+
+
+def test_a_log_segment_is_named_and_an_eval_log_is_refused_for_training(tmp_path: Path) -> None:
+    from bench.errors import DatasetError
+    from methods.ours.train import log_source
+    from tests.conftest import make_tiny_log
+
+    log = make_tiny_log(tmp_path)
+    meta = json.loads((log / "meta.json").read_text())
+    meta.pop("split", None)
+    (log / "meta.json").write_text(json.dumps(meta))
+    (log / "truth.npz").unlink(missing_ok=True)
+    seg = log_source(log, "log", (1, 3))
+    assert seg.n_frames == 2 and seg.name.endswith("[1:3]") and seg.ref == ""
+    assert np.array_equal(seg.read(0), log_source(log, "log").read(1))
+    with pytest.raises(DatasetError, match="fewer than 2"):
+        log_source(log, "log", (2, 3))
+    meta["split"] = "eval"
+    (log / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match="evaluation-split"):
+        log_source(log, "log")
+    assert log_source(log, "log", allow_eval=True).n_frames > 0

@@ -536,11 +536,95 @@ def real_table(real: dict[str, Any]) -> str:
                      f"{_f3(r['frame_auc_cnn'])} | {_f3(r['frame_auc_min_eig'])} | "
                      f"{q['median']:.3f} ({q['q10']:.3f}-{q['q90']:.3f}) | "
                      f"{q['above_0.5']:.1%} | {rp} |")
+    lines += ["", "Why the scores are low: the same weights on the train suite's candidates, and "
+              "on a synthetic checkerboard floor (like the real flight's) at each Gaussian "
+              "blur (`real_eval.blur_probe`): median score (fraction above 0.5).", "",
+              "| weights | train suite | checkerboard, blur sigma (px): median (> 0.5) |",
+              "|---|---|---|"]
+    for r in real.values():
+        syn = r.get("scores_train_suite") or {}
+        pr = r.get("checkerboard_blur_probe") or {}
+        lines.append(f"| {r['weights']} | {_f3(syn.get('median'))} "
+                     f"({syn.get('above_0.5', float('nan')):.0%}) | "
+                     + "; ".join(f"{k}: {v['median']:.3f} ({v['above_0.5']:.0%})"
+                                 for k, v in pr.items()) + " |")
     r0 = next(iter(real.values()))
     lines += ["", f"Log `{Path(r0['log']).name}` frames {r0['test_frames'][0]}-"
               f"{r0['test_frames'][1] - 1} of {r0['log_frames']}, none used for training or "
               f"selection. Command: `{r0['command']}`"]
     return "\n".join(lines) + "\n"
+
+
+DOC_BEGIN, DOC_END = "<!-- ladder findings: begin -->", "<!-- ladder findings: end -->"
+
+
+def findings(rec: dict[str, Any], real: dict[str, Any] | None) -> str:
+    """The ladder's findings as bullets for docs/ours.md, every figure from the records."""
+    out = []
+    ln = rec.get("learn", {})
+    for tgt in ("mineig", "response"):
+        n, r = ln.get(f"norm:{tgt}"), ln.get(f"raw:{tgt}")
+        if n:
+            txt = (f"* **Step 1, {'min-eig' if tgt == 'mineig' else 'ORB response'}**: from "
+                   f"the thesis's normalised patch the network regresses the raw log "
+                   f"{tgt} with held-out R^2 {_f3(n['r2_pooled'])} pooled, "
+                   f"{_f3(n.get('r2_within_mean_per_sequence'))} within a flight "
+                   f"(Spearman {_f3(n.get('spearman_mean_per_sequence'))})")
+            if r:
+                txt += (f"; from the raw patch {_f3(r['r2_pooled'])}, "
+                        f"{_f3(r.get('r2_within_mean_per_sequence'))} "
+                        f"(Spearman {_f3(r.get('spearman_mean_per_sequence'))})")
+            out.append(txt + ".")
+    b = rec.get("baselines")
+    if b:
+        m = b["mean_per_sequence"]
+        out.append(f"* **What the normalisation leaves**: min-eig of the normalised patch "
+                   f"ranks the held-out candidates at AUC {_f3(m['auc_min_eig_normalised'])}, "
+                   f"the raw patch's at {_f3(m['auc_min_eig_raw'])}.")
+    ag = rec.get("agree")
+    if ag:
+        m = ag["mean_per_sequence"]
+        out.append(f"* **Step 3, label noise**: two renders differing only in camera noise "
+                   f"give the same label to {m['agreement']:.1%} of the candidates found in "
+                   f"both (kappa {_f3(m['kappa'])}; {ag['matched_fraction']:.0%} of the "
+                   f"candidates are re-detected); ceiling AUC {_f3(m['ceiling_auc'])}"
+                   + (": the labels are repeatable, label noise does not cap the AUC near "
+                      "0.75." if m["ceiling_auc"] > 0.85 else ": label noise caps the AUC."))
+    inp = rec.get("inputs", {})
+    if inp:
+        best = max(inp, key=lambda k: inp[k]["mean_per_sequence"]["auc_cnn"])
+        mb = inp[best]["mean_per_sequence"]
+        out.append("* **Steps 4-5, inputs and teacher**: "
+                   + ", ".join(f"{k} {_f3(v['mean_per_sequence']['auc_cnn'])}"
+                               for k, v in inp.items())
+                   + f" (min-eig {_f3(mb['auc_min_eig'])}). Best: {best}, "
+                   + ("above" if mb["auc_cnn"] > mb["auc_min_eig"] else "below")
+                   + " min-eig; the 0.75 target is "
+                   + ("met." if mb["auc_cnn"] >= 0.75 and mb["auc_cnn"] > mb["auc_min_eig"]
+                      else "not met."))
+    cv = rec.get("curve", {})
+    if cv:
+        pts = sorted([(r["variant"], r["label_mult"], r["mean_per_sequence"]["auc_cnn"])
+                      for r in cv.values()]
+                     + [(k, 1.0, v["mean_per_sequence"]["auc_cnn"]) for k, v in inp.items()
+                        if any(r["variant"] == k for r in cv.values())])
+        out.append("* **Step 2, labels**: " + ", ".join(f"{v} {m:g}x {_f3(a)}"
+                                                         for v, m, a in pts) + ".")
+    for r in (real or {}).values():
+        rp = r["replay"]
+        d = rp.get("0.5") or next(iter(rp.values()))
+        syn = r.get("scores_train_suite") or {}
+        pr = r.get("checkerboard_blur_probe") or {}
+        out.append(
+            f"* **Step 6, real ({r['weights']}, {r['labels']} labels)**: median score "
+            f"{_f3(r['scores_real']['median'])} on the real candidates against "
+            f"{_f3(syn.get('median'))} on the train suite's; kept "
+            f"{d['kept_per_frame']:.1f} of {d['candidates_per_frame']:.0f} per frame at "
+            f"tau_min {d['tau_min']:g}, a measurement in {d['valid_fraction']:.0%} of frames; "
+            f"AUC on real patches {_f3(r['auc_cnn'])} (min-eig {_f3(r['auc_min_eig'])}); a "
+            f"synthetic checkerboard scores "
+            + ", ".join(f"{v['median']:.2f} at blur {k} px" for k, v in pr.items()) + ".")
+    return "\n".join(out) + "\n"
 
 
 def update_card(card: Path, rec: dict[str, Any], shipped: dict[str, Any] | None) -> None:
@@ -589,6 +673,7 @@ def _main(argv: list[str] | None = None) -> int:
                                          "table"))
     ap.add_argument("card", type=Path, nargs="?", help="table: model card to update")
     ap.add_argument("--figure", type=Path, help="table: the AUC-vs-labels plot to write")
+    ap.add_argument("--doc", type=Path, help="table: docs page whose findings block to update")
     ap.add_argument("--variant", nargs="+", default=None,
                     help="learn: INPUT:TARGET pairs; inputs/curve: classifier variants")
     ap.add_argument("--mult", type=float, nargs="+", default=[1.0],
@@ -609,6 +694,11 @@ def _main(argv: list[str] | None = None) -> int:
             print(markdown_table(rec, shipped), end="")
         if a.figure:
             plot_curve(rec, a.figure)
+        real = json.loads(REAL_JSON.read_text()) if REAL_JSON.is_file() else None
+        if a.doc:
+            text = a.doc.read_text()
+            i, j = text.index(DOC_BEGIN) + len(DOC_BEGIN), text.index(DOC_END)
+            a.doc.write_text(text[:i] + "\n" + findings(rec, real) + text[j:])
         return 0
     import torch
 

@@ -48,6 +48,47 @@ def _quantiles(s: np.ndarray) -> dict[str, float]:
             "above_0.8": float(np.mean(s > 0.8)) if len(s) else float("nan")}
 
 
+def blur_probe(est, size: tuple[int, int] = (240, 320), square_px: int = 20,
+               sigmas: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5, 2.0)) -> dict[str, Any]:
+    """Scores of the deployed candidates of a synthetic checkerboard (a floor like the
+    real flight's, rotated 10 deg, grey 40/220, 2 grey levels of noise) at each Gaussian
+    blur: does blur alone move the CNN's scores below ``tau_min``?"""
+    import cv2
+
+    from bench.tracking import detect_orb, orb_detector
+
+    h, w = size
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    a = np.deg2rad(10.0)
+    u = (xx * np.cos(a) + yy * np.sin(a)) / square_px
+    v = (-xx * np.sin(a) + yy * np.cos(a)) / square_px
+    board = np.where((np.floor(u) + np.floor(v)) % 2 == 0, 40.0, 220.0)
+    noise = np.random.default_rng(0).normal(0.0, 2.0, board.shape)
+    orb, out = orb_detector(est.conf), {}
+    for sg in sigmas:
+        img = cv2.GaussianBlur(board, (0, 0), sg) if sg > 0 else board
+        img = np.clip(img + noise, 0, 255).astype(np.uint8)
+        pts = detect_orb(orb, img).points_px
+        sc = est.score(img, pts)
+        out[f"{sg:g}"] = {"blur_sigma_px": sg, "candidates": int(len(sc)), **_quantiles(sc)}
+    return out
+
+
+def synthetic_scores(est, suite_dir: Path, every: int = 40) -> dict[str, float]:
+    """Score quantiles of the deployed candidates of every ``every``-th frame of the
+    train suite's flights (the domain the network was trained on)."""
+    from bench.logio import open_log
+    from bench.tracking import detect_orb, orb_detector
+
+    orb, sc = orb_detector(est.conf), []
+    for d in sorted(p for p in Path(suite_dir).iterdir() if (p / "meta.json").is_file()):
+        lg = open_log(d)
+        for i in range(0, len(lg), every):
+            img = lg.read_image(i)
+            sc.append(est.score(img, detect_orb(orb, img).points_px))
+    return _quantiles(np.concatenate(sc)) if sc else {}
+
+
 def replay_segment(flight, est, lo: int, hi: int) -> tuple[list, np.ndarray]:
     """Threshold-independent records of frames ``lo..hi-1`` (:func:`tune.record_log`)."""
     from bench.tracking import detect_orb, lk_params, orb_detector, track_lk
@@ -90,6 +131,9 @@ def main(argv: list[str] | None = None) -> int:
                          "the drift from the track the mocap poses predict over the floor "
                          "plane with the log's calibrated camera (gross bound, "
                          "labels.MOCAP_CUM_MAX_PX)")
+    ap.add_argument("--synthetic", type=Path, default=Path(__file__).resolve().parents[2]
+                    / "datasets" / "cache" / "train",
+                    help="train-suite folder whose score distribution is shown beside")
     ap.add_argument("--json", type=Path, help="record to write (one key per weight file)")
     a = ap.parse_args(argv)
     from bench.logio import open_log
@@ -129,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         est.reset(flight.calib.camera)
         s = est._scorer.score(_norm(patches))
         fa, nf = frame_auc(y, s, window)
+        probe = blur_probe(est)
+        syn = synthetic_scores(est, a.synthetic) if a.synthetic.is_dir() else {}
         records, t_ns = replay_segment(flight, est, lo, hi)
         allsc = np.concatenate([r.scores for r in records if r is not None])
         runs = {}
@@ -148,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             "candidates": int(len(y)), "survival": float(y.mean()),
             "auc_cnn": roc_auc(y, s), "frame_auc_cnn": fa, "frames": nf, **base,
             "scores_real": _quantiles(allsc), "replay": runs,
+            "checkerboard_blur_probe": probe, "scores_train_suite": syn,
             "command": "python -m methods.ours.real_eval "
                        + " ".join(sys.argv[1:] if argv is None else argv)}
         r = rec[key]

@@ -135,12 +135,32 @@ def euroc_source(path: Path) -> Source:
                   "euroc", scene=f"euroc:{name}")
 
 
+def blurred(src: Source, sigma_px: float) -> Source:
+    """A copy of ``src`` whose frames are Gaussian-blurred (``sigma_px``): defocus as a
+    small real camera's lens gives it. Blur moves no pixel, so the exact flow of the
+    sequence still holds and the copy is labelled by LK on the blurred frames."""
+    import cv2
+
+    def read(i: int) -> np.ndarray:
+        return cv2.GaussianBlur(src.read(i), (0, 0), sigma_px)
+
+    return replace(src, name=f"{src.name}+blur{sigma_px:g}", read=read,
+                   fingerprint=f"{src.fingerprint}|blur{sigma_px:g}",
+                   phenomena=(*src.phenomena, "defocus"),
+                   info={**src.info, "blur_sigma_px": sigma_px})
+
+
 def collect_sources(args: argparse.Namespace) -> list[Source]:
     sources: list[Source] = []
     if args.suite != "none":
         from bench.suites import suite_logs  # the generator builds the suite on first use
 
         sources += [log_source(Path(p), "suite") for p in suite_logs(args.suite)]
+        sig = [float(v) for v in str(getattr(args, "blur_copies", "") or "").split(",") if v]
+        if any(v <= 0 for v in sig):
+            raise DatasetError(f"--blur-copies: sigmas must be > 0, got {args.blur_copies}")
+        # one defocused copy per suite flight, the sigmas dealt round-robin
+        sources += [blurred(s, sig[i % len(sig)]) for i, s in enumerate(sources)] if sig else []
     seg = None
     if getattr(args, "log_frames", None):
         try:
@@ -363,6 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--logs", nargs="+", action="extend", default=[], metavar="DIR",
                    help="training-split log folders (format v1; imported logs get "
                         "forward-backward labels); repeatable")
+    p.add_argument("--blur-copies", default="", metavar="SIGMA[,SIGMA...]",
+                   help="add one Gaussian-defocused copy of each suite flight (sigma in px, "
+                        "dealt round-robin), labelled on its blurred frames")
     p.add_argument("--log-frames", default="", metavar="START:STOP",
                    help="use only frames START..STOP-1 of each --logs log (a named segment "
                         "of a recording; the model card names it)")
