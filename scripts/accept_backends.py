@@ -47,10 +47,18 @@ REDUCED = ("openvino_bf16", "torch_bf16", "openvino_int8", "onnx_int8")
 AGREE_KEY = {"ours": "kept_agreement", "superpoint": "keypoint_agreement"}
 
 
+def _results(out: Path) -> list[dict]:
+    from bench.results import ResultStore
+
+    return ResultStore(out).all()
+
+
 def _run(method: str, backend: str, trials: int, logs: list[Path], max_frames: int,
          out: Path, threads: int) -> list[dict]:
-    """``bench run`` of one method with one forced backend; its ok results."""
-    from bench.results import ResultStore
+    """``bench run`` of one method with one forced backend; all its results (a backend
+    that disagrees at start-up gives failed ones)."""
+    if out.is_dir() and _results(out):  # kept from an earlier call (--runs): reused
+        return _results(out)
 
     cmd = [sys.executable, "-m", "bench", "run", "--methods", method, "--trials", str(trials),
            "--max-frames", str(max_frames), "--set", f"{method}.backend={backend}",
@@ -59,7 +67,7 @@ def _run(method: str, backend: str, trials: int, logs: list[Path], max_frames: i
     for p in logs:
         cmd += ["--suite", str(p)]
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    results = [r for r in ResultStore(out).all() if r.get("status") == "ok"]
+    results = _results(out)
     if res.returncode not in (0, 3) or not results:
         raise SystemExit(f"{method} / {backend}: bench run failed ({res.returncode}):\n"
                          f"{res.stderr[-2000:]}")
@@ -79,11 +87,20 @@ def _rmse(rs: list[dict]) -> float:
 
 def verdict(method: str, backend: str, f32: list[dict], red: list[dict], n_flights: int
             ) -> dict:
-    """The acceptance record of ``backend`` from its results and the f32 ones."""
+    """The acceptance record of ``backend`` from its results and the f32 ones. Every run
+    must hold: a (weights, flight) run that the start-up agreement check refused refuses
+    the backend for the method (``auto`` would switch precision between its seeds)."""
+    refused = [r for r in red if r.get("status") != "ok"]
+    f32 = [r for r in f32 if r.get("status") == "ok"]
+    red = [r for r in red if r.get("status") == "ok"]
     a, b = _by_trial(f32), _by_trial(red)
     trials = sorted(k for k in a if k in b and len(a[k]) == len(b[k]) == n_flights)
     if not trials:
-        return {"accepted": False, "reason": "no complete trial on every flight"}
+        figs = [x for r in refused for x in _figure(r.get("error", ""), AGREE_KEY[method])]
+        return {"accepted": False, "reason": "no trial ran on every flight (refused at "
+                f"start-up on {len(refused)} runs)", "pipeline": None,
+                "agreement": {AGREE_KEY[method]: min(figs) if figs else None, "ok": False},
+                "net_sha256": [], "input_shape": None}
     r32 = [_rmse(a[k]) for k in trials]
     rb = [_rmse(b[k]) for k in trials]
     delta = sum(x - y for x, y in zip(rb, r32, strict=True)) / len(trials)
@@ -98,9 +115,14 @@ def verdict(method: str, backend: str, f32: list[dict], red: list[dict], n_fligh
     cands = [r["method"]["identity"].get("backend_candidates", {}).get(backend, {})
              for r in red]
     agree = [c.get(key) for c in cands if c.get(key) is not None]
-    agree_ok = bool(agree) and all(c.get("ok") for c in cands)
+    agree += [x for r in refused for x in _figure(r.get("error", ""), key)]
+    agree_ok = bool(agree) and all(c.get("ok") for c in cands) and not refused
     why = []
-    if not agree_ok:
+    if refused:
+        why.append(f"the start-up agreement check refused it on {len(refused)} of "
+                   f"{len(refused) + len(red)} (trial, flight) runs (trials "
+                   f"{sorted({int(r['trial']) for r in refused})}: other weights)")
+    elif not agree_ok:
         why.append(f"{key} {min(agree) if agree else 'n/a'} below the start-up threshold")
     if not pipeline_ok:
         why.append(f"raw velocity RMSE changes by {delta * 1e3:+.2f} mm/s, beyond the f32 "
@@ -128,6 +150,14 @@ def verdict(method: str, backend: str, f32: list[dict], red: list[dict], n_fligh
     }
 
 
+def _figure(error: str, key: str) -> list[float]:
+    """The agreement figure a refusal's message quotes (``'kept_agreement': 0.987``)."""
+    import re
+
+    m = re.search(rf"'{key}': ([0-9.]+)", error)
+    return [float(m.group(1))] if m else []
+
+
 def _median(xs: list[float]) -> float | None:
     xs = sorted(xs)
     return round(xs[len(xs) // 2], 3) if xs else None
@@ -136,30 +166,31 @@ def _median(xs: list[float]) -> float | None:
 def render(store: dict) -> str:
     """The acceptance table (Markdown) of a verdict file, every class it holds."""
     out = ["| net / backend | CPU class (CPU) | agreement | raw velocity RMSE f32 -> "
-           "backend, mm/s | change | tolerance (f32 trial std; SE floor) | verdict | "
-           "median ms/frame f32 -> backend |", "|---|---|---|---|---|---|---|---|"]
+           "backend, mm/s | change | tolerance (f32 trial std; SE floor) | verdict |",
+           "|---|---|---|---|---|---|---|"]
     for key, v in sorted(store.get("verdicts", {}).items()):
         net, backend, cls = key.split("/")
-        p, ag = v["pipeline"], v["agreement"]
+        p, ag = v["pipeline"] or {}, v["agreement"]
+        if not p:
+            out.append(f"| {net} / {backend} | {cls} ({v.get('cpu', '?')}) | n/a | n/a | n/a "
+                       f"| n/a | refused: {v['reason']} |")
+            continue
         fig = next((f"{k} {x:.4f}" for k, x in ag.items() if k != "ok" and x is not None),
                    "n/a")
         r32 = sum(p["rmse_f32_mps"]) / len(p["rmse_f32_mps"]) * 1e3
         rb = sum(p["rmse_mps"]) / len(p["rmse_mps"]) * 1e3
-        ms = (f"{v['median_ms_f32']:.1f} -> {v['median_ms']:.1f}"
-              if v.get("median_ms_f32") and v.get("median_ms") else "n/a")
         out.append(f"| {net} / {backend} | {cls} ({v.get('cpu', '?')}) | {fig}"
                    f"{'' if ag['ok'] else ' (fails)'} | {r32:.3f} -> {rb:.3f} "
                    f"({len(p['trials'])} trial(s)) | {p['delta_mps'] * 1e3:+.3f} | "
                    f"{p['tolerance_mps'] * 1e3:.3f} ({p['f32_trial_std_mps'] * 1e3:.3f}; "
                    f"{p['rmse_se_floor_mps'] * 1e3:.3f}) | "
-                   f"{'**accepted**' if v['accepted'] else 'refused: ' + v['reason']} | "
-                   f"{ms} |")
+                   f"{'**accepted**' if v['accepted'] else 'refused: ' + v['reason']} |")
     metas = {(v.get("date_utc"), v.get("commit"), v.get("max_frames"), v.get("load_1min"))
              for v in store.get("verdicts", {}).values()}
     for date, commit, frames, load in sorted(metas, key=str):
         out.append(f"\nMeasured {date} UTC at {commit}: first {frames} frames of "
-                   f"{', '.join(FLIGHTS)}; load average {load} (a shared machine: the ms "
-                   "are informational, the verdict does not use them).")
+                   f"{', '.join(FLIGHTS)}; load average {load}. Speed is not part of the "
+                   "verdict: it is compared interleaved in the cost table below.")
     return "\n".join(out) + "\n"
 
 
@@ -175,6 +206,8 @@ def main(argv: list[str] | None = None) -> None:
                    "block")
     p.add_argument("--render", action="store_true", help="render the verdict file; run "
                    "nothing")
+    p.add_argument("--runs", type=Path, help="keep the runs in this folder (default: a "
+                   "temporary one); runs already there are reused, not run again")
     a = p.parse_args(argv)
     from bench import inference as inf
 
@@ -196,8 +229,10 @@ def main(argv: list[str] | None = None) -> None:
     meta = {"cpu": cpu_model(), "cpu_class": cls, "commit": git_commit() or "unknown",
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
             "flights": list(FLIGHTS), "max_frames": a.max_frames, "threads": a.threads,
-            "load_1min": round(os.getloadavg()[0], 2)}
+            "load_1min": round(os.getloadavg()[0], 2),
+            "runs": "reused from --runs where already there" if a.runs else "fresh"}
     with tempfile.TemporaryDirectory(prefix="ofb-accept-") as tmp:
+        tmp = a.runs or tmp
         for method in a.methods.split(","):
             net, trials, ref = METHODS[method]
             f32 = _run(method, ref, trials, flights, a.max_frames, Path(tmp) / f"{method}-f32",

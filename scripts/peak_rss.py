@@ -56,7 +56,8 @@ def _cell(tree: Path, methods: str, log: Path, tmp: Path) -> dict:
     return json.loads(line[2:])
 
 
-def measure(configs: list[str], before: str | None) -> dict:
+def measure(configs: list[str], before: str | None, *, only_logs: list[str] | None = None,
+            json_out: Path | None = None) -> dict:
     sys.path.insert(0, str(ROOT))
     from bench.logio import open_log
     from bench.machine import cpu_model, git_commit
@@ -64,6 +65,8 @@ def measure(configs: list[str], before: str | None) -> dict:
 
     logs = suite_logs(str(SUITE))
     frames = {p.name: len(open_log(p)) for p in logs}
+    todo = {cfg: [p for p in logs if only_logs is None or p.name in only_logs or cfg != "all"]
+            for cfg in configs}  # --all-logs limits the main job's (the slow) cells
     out: dict = {"_meta": {"cpu": cpu_model(), "commit": git_commit() or "unknown",
                            "before": before, "logs": frames,
                            "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
@@ -77,12 +80,15 @@ def measure(configs: list[str], before: str | None) -> dict:
             trees = {"before": wt, "after": ROOT}
         try:
             for cfg in configs:
-                for log in logs:
+                for log in todo[cfg]:
                     for label, tree in trees.items():  # interleaved: before, after per cell
                         r = _cell(tree, CONFIGS[cfg], log, Path(tmp))
                         out.setdefault(label, {}).setdefault(cfg, {})[log.name] = r
                         print(f"{label:6s} {cfg:7s} {log.name:22s} peak {r['peak_rss_mb']:7.0f}"
                               f" MB  wall {r['wall_s']:6.1f} s", flush=True)
+                        if json_out is not None:  # kept cell by cell: a long run may stop
+                            out["_meta"]["load_1min_end"] = round(os.getloadavg()[0], 2)
+                            json_out.write_text(json.dumps(out, indent=1) + "\n")
         finally:
             if before:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
@@ -105,9 +111,16 @@ def render(m: dict) -> str:
            + " | " + " | ".join(f"{lab}: 60 s / 10 s" for lab in labels) + " |",
            "|---|" + "---|" * (len(labels) * (len(logs) + 1))]
     for cfg in m[labels[-1]]:
-        cells = [f"{m[lab][cfg][n]['peak_rss_mb']:.0f}" for lab in labels for n in logs]
-        peak = {lab: [m[lab][cfg][n]["peak_rss_mb"] for n in logs] for lab in labels}
-        ratios = [f"{peak[lab][-1] / peak[lab][0]:.2f}x" for lab in labels]
+        def cell(lab: str, n: str) -> str:
+            c = m.get(lab, {}).get(cfg, {}).get(n)  # noqa: B023
+            return f"{c['peak_rss_mb']:.0f}" if c else "not measured"
+
+        cells = [cell(lab, n) for lab in labels for n in logs]
+        ratios = []
+        for lab in labels:
+            got = m.get(lab, {}).get(cfg, {})
+            ratios.append(f"{got[logs[-1]]['peak_rss_mb'] / got[logs[0]]['peak_rss_mb']:.2f}x"
+                          if logs[0] in got and logs[-1] in got else "-")
         name = "main job (`--methods all`)" if cfg == "all" else f"`{cfg}`"
         out.append(f"| {name} | " + " | ".join(cells + ratios) + " |")
     return "\n".join(out) + "\n"
@@ -120,17 +133,19 @@ def main(argv: list[str] | None = None) -> None:
         return
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--configs", default="orb_lk,ours,all")
+    p.add_argument("--all-logs", help="comma-separated log names the main job (all) runs "
+                   "on (default: both; its 60 s cells take the longest)")
     p.add_argument("--before", help="git revision to measure as the 'before' column")
     p.add_argument("--json", type=Path)
     p.add_argument("--doc", type=Path, help="write the table into this doc's 'rss' block")
     p.add_argument("--from-json", type=Path, help="render a stored --json; measure nothing")
     a = p.parse_args(argv)
     m = (json.loads(a.from_json.read_text()) if a.from_json
-         else measure(a.configs.split(","), a.before))
+         else measure(a.configs.split(","), a.before,
+                      only_logs=a.all_logs.split(",") if a.all_logs else None, json_out=a.json))
     table = render(m)
     print(table)
     if a.json and not a.from_json:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(m, indent=1) + "\n")
     if a.doc:
         sys.path.insert(0, str(ROOT))

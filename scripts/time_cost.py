@@ -88,7 +88,7 @@ def _ov(data: bytes, threads: int, precision: str, shape=None) -> Callable | Non
     return lambda x: r.infer({0: x}, share_inputs=True)
 
 
-def measure(threads: int, rounds: int) -> dict:
+def measure(threads: int, rounds: int, stat: str = "median") -> dict:
     """``{row: median ms}`` plus ``_info`` (identities), all rows interleaved."""
     from bench.machine import pin_threads
 
@@ -204,7 +204,9 @@ def measure(threads: int, rounds: int) -> dict:
     except ImportError:  # the old tree has no detector-only net
         pass
     if hasattr(sp, "_backend") and sp._backend is not None:
-        rows["SuperPoint its own backend call"] = (lambda b=sp._backend: b(x[0, 0]))
+        w_in, h_in = getattr(sp, "_in_size", None) or (x.shape[3], x.shape[2])
+        xs = np.ascontiguousarray(cv2.resize(x[0, 0], (w_in, h_in), interpolation=cv2.INTER_AREA))
+        rows["SuperPoint its own backend call"] = (lambda b=sp._backend: b(xs))  # its size
     if forced:  # the default network input (input_scale 0.5): every runtime
         from methods.superpoint.onnx_backend import make_dense_backend
 
@@ -223,7 +225,10 @@ def measure(threads: int, rounds: int) -> dict:
             t0 = time.perf_counter()
             fn()
             times[k].append((time.perf_counter() - t0) * 1e3)
-    out = {k: float(np.median(v)) for k, v in times.items()}
+    # median: the typical call; min: the call least disturbed by other processes, the
+    # better estimate of a call's own cost on a heavily loaded machine
+    agg = np.min if stat == "min" else np.median
+    out = {k: float(agg(v)) for k, v in times.items()}
     info["load_after"] = os.getloadavg()
     out["_info"] = info
     return out
@@ -249,6 +254,8 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--rounds", type=int, default=15)
+    p.add_argument("--stat", choices=("median", "min"), default="median",
+                   help="per-row statistic over the rounds (min: on a loaded machine)")
     p.add_argument("--before", help="git revision to time as the 'before' column")
     p.add_argument("--pairs", type=int, default=2, help="before/after child pairs")
     p.add_argument("--json", type=Path)
@@ -268,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
                        _block(stored) if a.store else "cost")
         return
     if a.child:
-        print("@@" + json.dumps(measure(a.threads, a.rounds)))
+        print("@@" + json.dumps(measure(a.threads, a.rounds, a.stat)))
         return
     trees = {"after": ROOT}
     tmp = None
@@ -283,7 +290,8 @@ def main(argv: list[str] | None = None) -> None:
             for label, tree in trees.items():
                 env = {**os.environ, "PYTHONPATH": str(tree)}
                 res = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child",
-                                      "--threads", str(a.threads), "--rounds", str(a.rounds)],
+                                      "--threads", str(a.threads), "--rounds", str(a.rounds),
+                                      "--stat", a.stat],
                                      cwd=tree, env=env, capture_output=True, text=True)
                 line = next((x for x in res.stdout.splitlines() if x.startswith("@@")), None)
                 if line is None:
@@ -303,7 +311,7 @@ def main(argv: list[str] | None = None) -> None:
     sys.path.insert(0, str(ROOT))
     from bench.machine import cpu_model, git_commit
 
-    merged["_meta"] = {"threads": a.threads, "rounds": a.rounds,
+    merged["_meta"] = {"threads": a.threads, "rounds": a.rounds, "stat": a.stat,
                        "pairs": a.pairs if a.before else 1, "before": a.before,
                        "load_1min": round(os.getloadavg()[0], 2), "cpu": cpu_model(),
                        "commit": git_commit() or "unknown",
@@ -330,7 +338,8 @@ def render(merged: dict) -> str:
            f"Measured {meta.get('date_utc', '?')} UTC at {meta.get('commit', '?')} on "
            f"{meta.get('cpu', '?')}, {meta.get('threads', '?')} threads, "
            f"{meta.get('rounds', '?')} rounds x {meta.get('pairs', '?')} child run(s) per "
-           f"tree, load average {meta.get('load_1min', '?')} at the end; median ms per call.",
+           f"tree, load average {meta.get('load_1min', '?')} at the end; "
+           f"{meta.get('stat', 'median')} ms per call.",
            "", "| row | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for k in keys:
         out.append(f"| {k} | " + " | ".join(

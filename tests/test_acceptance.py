@@ -136,7 +136,7 @@ def test_shipped_verdicts_are_readable_and_name_their_figures():
         net, backend, cls = key.split("/")
         assert inf.PRECISION[backend] != "f32" and cls
         assert isinstance(v["accepted"], bool) and v["net_sha256"] and v["reason"]
-        p = v["pipeline"]
+        p = v["pipeline"] or {"delta_mps": float("inf"), "tolerance_mps": 0.0}
         assert v["accepted"] <= (abs(p["delta_mps"]) <= p["tolerance_mps"])
         assert v["accepted"] <= v["agreement"]["ok"]
 
