@@ -5,7 +5,7 @@
 #   python scripts/fusion_calibrate.py measure --suite SUITE --methods orb_lk,fpc,ours \
 #       --out DIR --conf ours.weights=methods/ours/weights/ours_v2.pt
 #
-#   bash scripts/fusion_stores.sh DIR [train] [default]     (default: train default)
+#   bash scripts/fusion_stores.sh DIR [train] [default] [real]   (default: train default)
 #
 # "v02" and "v03" are those versions' filters (no adaptive scale, fpc without its
 # covariance); every other store is the defaults with the one setting its block names.
@@ -37,6 +37,17 @@ for suite in "${SUITES[@]}"; do
         $FUSE "$m" --store train_inflight --imu-profile in_flight --diag > /dev/null
         $FUSE "$m" --store train_inflight_dsspec --imu-profile in_flight \
             --set gyro_noise_density=1.6968e-4 --set accel_noise_density=2.0e-3 \
+            --diag > /dev/null
+    elif [ "$suite" = real ]; then
+        # DIR/ris_flight: `python scripts/fusion_calibrate.py from-run RUN --out DIR` of
+        # `bench run --suite real --methods $REAL --out RUN`; v0.4's filter, the floor the
+        # log states, and the defaults
+        REAL=orb_lk,fpc,px4flow,shitomasi_lk,dis,rlof,superpoint,ours,sel_random,sel_grid
+        REAL=$REAL,sel_mineig,sel_response
+        m="$DIR/ris_flight"
+        $FUSE "$m" --methods $REAL --store real --diag > /dev/null
+        $FUSE "$m" --methods $REAL --store real_noadapt --set cam_adapt=false --diag > /dev/null
+        $FUSE "$m" --methods $REAL --store real_v04 --set cam_adapt=false --set ground_z_m=0 \
             --diag > /dev/null
     else
         $FUSE "$m" --store "$suite" --diag > /dev/null

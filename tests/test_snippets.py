@@ -55,6 +55,7 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                                                    "default-bias", "train-adapt",
                                                    "train-adapt-summary", "real-adapt",
                                                    "real-adapt-summary",
+                                                   "real-v04-summary", "real-scale",
                                                    "train-inflight-summary",
                                                    "train-inflight-dsspec-summary")}}
 

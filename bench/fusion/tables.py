@@ -6,7 +6,8 @@ front-end measurements (a suite, a method set, fusion settings) to
 every ``<!-- bench:results fusion-... data=NAME [table=KIND] [before=NAME2] -->`` block of
 FILE from those files (``bench.report.snippet``'s markers), so no number in the doc is
 typed. Kinds: ``summary`` (per method over the logs), ``logs`` (per log and method),
-``compare`` (``before`` against ``data``, per log and method) and ``calibration``
+``compare`` (``before`` against ``data``, per log and method), ``scale`` (the adaptive
+camera scale against the truth, per log and method) and ``calibration``
 (``scripts/fusion_calibrate.py calibrate --store NAME``'s result).
 """
 
@@ -120,6 +121,26 @@ def logs(d: Mapping[str, Any], name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def scale(d: Mapping[str, Any], name: str) -> str:
+    """Per log and method, the adaptive camera scale looked at: its median, the camera
+    measurement against the truth under the covariance the filter used (scale
+    included: median NIS / 1.386, 1 when the covariance is the errors' size; mean
+    NIS / 2, which gross errors carry), its lag-1 correlation, fused and raw RMSE, and
+    the share of camera updates rejected."""
+    lines = [_header(d, name),
+             "| log | method | scale (median) | meas. NIS vs truth, median / 1.386 | "
+             "mean / 2 | lag-1 corr. | fused vel. RMSE (m/s) | raw | rejected |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(d["rows"], key=lambda r: (r["log"], r["method"])):
+        lines.append(
+            f"| {r['log']} | {r['method']} | {_f(r.get('cam_scale_median', np.nan))} | "
+            f"{_f(r.get('meas_nis_median', np.nan) / 1.3863)} | "
+            f"{_f(r.get('meas_nis_mean', np.nan) / 2)} | {_f(r.get('meas_lag1_corr'), 2)} | "
+            f"{_f(r['vel_rmse_mps'])} | {_f(r['meas_vel_rmse_mps'])} | "
+            f"{100 * float(r.get('cam_reject_frac', np.nan)):.1f} % |")
+    return "\n".join(lines) + "\n"
+
+
 def compare(before: Mapping[str, Any], after: Mapping[str, Any], names: tuple[str, str]
             ) -> str:
     """``before`` against ``after``, per log and method: NEES / 9, fused RMSE, raw."""
@@ -194,12 +215,15 @@ def render(options: Mapping[str, str], data_dir: Path = DATA_DIR) -> str:
         return logs(d, options["data"])
     if kind == "calibration":
         return calibration(d, options["data"])
+    if kind == "scale":
+        return scale(d, options["data"])
     if kind == "compare":
         if "before" not in options:
             raise BenchError("a table=compare block needs before=NAME")
         return compare(load(options["before"], data_dir), d,
                        (options["before"], options["data"]))
-    raise BenchError(f"unknown fusion table={kind} (summary, logs, compare, calibration)")
+    raise BenchError(f"unknown fusion table={kind} (summary, logs, compare, calibration, "
+                     "scale)")
 
 
 def fusion_blocks(doc: str | Path) -> list[Any]:
