@@ -11,6 +11,8 @@
 ::
 
     python scripts/real_flights_doc.py --json docs/data/real_flights.json   # ~10 min, 2 cores
+    # or with the suite's first use captured:  OFBENCH_CACHE=DIR bench datasets generate real
+    #   > OUT 2>&1; python scripts/real_flights_doc.py --json ... --real-output OUT --real-cache DIR
     python scripts/real_flights_doc.py --from-json docs/data/real_flights.json \
         --doc docs/real_flights.md
 """
@@ -41,7 +43,7 @@ def _bench(*argv: str, env: dict | None = None) -> str:
     return out.stdout + out.stderr
 
 
-def measure() -> dict:
+def measure(real_output: Path | None = None, real_cache: str = "") -> dict:
     from bench import calibrate as cal
 
     res: dict = {"date": time.strftime("%Y-%m-%d"), "commit": _commit()}
@@ -69,8 +71,12 @@ def measure() -> dict:
                    str(DATA / "mocap_data.mat"), "--mapping", str(mp), "--mocap-offset-s",
                    "-0.084", "--derive", "gyro,accel,range", "from", "mocap", "--no-progress")
             res["naive"] = _bench("calibrate", str(dst)).replace(str(dst), "LOG")
-            cache = Path(tmp) / "cache"
-            text = _bench("datasets", "generate", "real", env={"OFBENCH_CACHE": str(cache)})
+            if real_output is None:
+                cache = Path(tmp) / "cache"
+                text = _bench("datasets", "generate", "real",
+                              env={"OFBENCH_CACHE": str(cache)})
+            else:  # that command's captured output (run with OFBENCH_CACHE=cache)
+                text, cache = real_output.read_text(), real_cache
             res["real"] = text.replace(str(cache), "CACHE").replace(str(DATA.parent), "DATA")
     return res
 
@@ -107,13 +113,16 @@ def main() -> None:
     ap.add_argument("--from-json", type=Path)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--doc", type=Path)
+    ap.add_argument("--real-output", type=Path, help="the captured output of `OFBENCH_CACHE="
+                    "DIR bench datasets generate real` (instead of running it)")
+    ap.add_argument("--real-cache", default="", help="that DIR")
     args = ap.parse_args()
     import json
 
     if args.from_json is not None:
         data = json.loads(args.from_json.read_text())
     else:
-        data = measure()
+        data = measure(args.real_output, args.real_cache)
         if args.json is not None:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(data, indent=1) + "\n")

@@ -61,3 +61,41 @@ def test_ris_flight_imports_and_calibrates(monkeypatch, tmp_path):
     assert cal["attitude_conjugated"] is False  # the mapping states the convention
     assert len(log) >= 500
     assert "derived:range" in log.meta["phenomena"]
+
+
+def _script(name: str):
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_docs_blocks_are_their_stored_measurement():
+    """docs/real_flights.md's calibrate blocks are scripts/real_flights_doc.py's rendering
+    of docs/data/real_flights.json, to the byte."""
+    import json
+
+    from bench.report.snippet import blocks
+
+    root = Path(__file__).resolve().parents[1]
+    mod = _script("real_flights_doc")
+    data = json.loads((root / "docs/data/real_flights.json").read_text())
+    found = {b.name: b.text for b in blocks(root / "docs/real_flights.md")}
+    for name in mod.BLOCKS:
+        assert found[name].strip() == mod.render(name, data).strip(), name
+
+
+def test_readme_real_block_is_its_stored_runs():
+    from bench.report.snippet import blocks
+
+    root = Path(__file__).resolve().parents[1]
+    mod = _script("real_table")
+    text = {b.name: b.text for b in blocks(root / "README.md")}["real"]
+    run, before = root / "reports/reference/real", root / "reports/reference/real_uncalibrated"
+    cmd = ("python scripts/real_table.py reports/reference/real --before "
+           "reports/reference/real_uncalibrated --doc README.md")
+    want = mod.render(mod.load(run), mod.load(before), cmd)
+    assert text.strip() == want.strip()
