@@ -530,6 +530,12 @@ def format_result(res: CalibrationResult) -> str:
     att = ("as stated" if res.attitude_ok else
            f"{'conjugated, ' if res.conjugate else ''}then rotated by {_mat(res.R_att)}")
     lines.append(f"  ground-truth attitude convention: {att}")
+    if not res.attitude_ok:
+        keys = (["quaternion_w_sign: (the other sign), or quaternion_convention: jpl"]
+                if res.conjugate else []) + ["attitude_frame: " + _mat(res.R_att, "+.0f")
+                                             .replace("+", "")]
+        lines.append("    -> re-import with the mapping's mocap entry: " + "; ".join(keys)
+                     + " (the estimates below assume it)")
     nxt = f"; next best {c[1][0]:.2f} px" if len(c) > 1 else " (held: --fix mounting)"
     lines.append("  mounting R_body_camera, best axis-aligned: " + _mat(res.R_axis)
                  + f" (median error {c[0][0]:.2f} px at its best offset{nxt})")
