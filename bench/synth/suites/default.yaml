@@ -5,7 +5,7 @@
 name: default
 description: 4 trajectories x 0.5 m/s, normal light, eval scenes, 640x400 @ 30 Hz, 10 s each
 defaults:
-  imu_profile: datasheet  # or in_flight (docs/synthetic.md, "The in-flight IMU")
+  imu_profile: in_flight  # the fitted in-flight IMU (docs/synthetic.md, "The in-flight IMU")
   lighting: normal
   phenomena: [shadow, flicker]
   flicker_depth: 0.05
