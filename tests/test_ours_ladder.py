@@ -132,3 +132,13 @@ def test_a_log_segment_is_named_and_an_eval_log_is_refused_for_training(tmp_path
     with pytest.raises(DatasetError, match="evaluation-split"):
         log_source(log, "log")
     assert log_source(log, "log", allow_eval=True).n_frames > 0
+
+
+def test_the_docs_findings_are_what_the_records_render() -> None:
+    rec = lad.load_record()
+    if not rec:
+        pytest.skip("no ladder.json record")
+    doc = (Path(lad.__file__).parents[2] / "docs" / "ours.md").read_text()
+    real = json.loads(lad.REAL_JSON.read_text()) if lad.REAL_JSON.is_file() else None
+    i, j = doc.index(lad.DOC_BEGIN) + len(lad.DOC_BEGIN), doc.index(lad.DOC_END)
+    assert doc[i:j].lstrip("\n") == lad.findings(rec, real)
