@@ -6,7 +6,8 @@
 * ``calibrate-naive``: on ris_flight imported as a first-time user would (qw > 0, no
   attitude frame): what makes the user change the mapping;
 * ``calibrate-real``: the real suite's first use (the import, ``calibrate --write --crop``
-  and its refit), exactly what ``bench datasets generate real`` prints.
+  and its refit), exactly what ``bench datasets generate real`` prints;
+* ``calibrate-focal``: the calibrated log with the stated 471 px held (``--fix focal``).
 
 ::
 
@@ -78,6 +79,17 @@ def measure(real_output: Path | None = None, real_cache: str = "") -> dict:
             else:  # that command's captured output (run with OFBENCH_CACHE=cache)
                 text, cache = real_output.read_text(), real_cache
             res["real"] = text.replace(str(cache), "CACHE").replace(str(DATA.parent), "DATA")
+            # The stated focal length, held: how much worse does it fit the calibrated log?
+            import json
+            import shutil
+
+            held = Path(tmp) / "focal_471"
+            shutil.copytree(Path(cache) / "real" / "ris_flight", held)
+            doc = json.loads((held / "calib.json").read_text())
+            doc["camera"]["fx"] = doc["camera"]["fy"] = 471.0
+            (held / "calib.json").write_text(json.dumps(doc))
+            res["focal"] = _bench("calibrate", str(held), "--fix", "focal").replace(
+                str(held), "LOG")
     return res
 
 
@@ -97,13 +109,14 @@ def render(name: str, data: dict) -> str:
                 f"fx {t['f_px']:g} px (calib.json said {t['fx_stated']:g}), k1 {t['k1']:g} "
                 f"(calib.json said 0), k2 0, principal point (120, 80), floor z = 0.\n\n"
                 f"```text\n{t['text']}\n```")
-    key = {"calibrate-naive": "naive", "calibrate-real": "real"}[name]
+    key = {"calibrate-naive": "naive", "calibrate-real": "real",
+           "calibrate-focal": "focal"}[name]
     if key not in data:
         return f"{head} The recording was absent at measurement time."
     return f"{head}\n\n```text\n{data[key].rstrip()}\n```"
 
 
-BLOCKS = ("calibrate-truth", "calibrate-naive", "calibrate-real")
+BLOCKS = ("calibrate-truth", "calibrate-naive", "calibrate-real", "calibrate-focal")
 
 
 def main() -> None:

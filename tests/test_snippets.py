@@ -36,7 +36,7 @@ OTHER_GENERATORS = {"tau-tuning": "python -m methods.ours.tune --doc",
                     "distortion": "python scripts/distortion_table.py --doc",
                     "real": "python scripts/real_table.py",
                     **{f"calibrate-{n}": "python scripts/real_flights_doc.py"
-                       for n in ("truth", "naive", "real")},
+                       for n in ("truth", "naive", "real", "focal")},
                     "lk-shrink": "python scripts/lk_shrink.py --doc",
                     "imu-fit": "python scripts/fit_imu.py --doc docs/synthetic.md",
                     "imu-ab": "python scripts/imu_ab.py --from-json docs/data/imu_ab.json "
