@@ -26,7 +26,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SUITE = ROOT / "benchmarks" / "memory_suite.yaml"
-CONFIGS = {"orb_lk": "orb_lk", "ours": "ours", "all": "all"}
+#: cells: one method, ours, the main job's set, and dis (the per-frame arrays that grow
+#: with the log: 16000 samples a frame)
+CONFIGS = {"orb_lk": "orb_lk", "ours": "ours", "all": "all", "dis": "dis"}
 
 
 def _child(argv: list[str]) -> None:
