@@ -107,7 +107,7 @@ def render(m: dict) -> str:
            + (f" (before: {meta['before']})" if meta.get("before") else "")
            + f" on {meta['cpu']}, load average {meta['load_1min_start']} -> "
            f"{meta['load_1min_end']} (a shared machine); peak RSS of one `bench run` "
-           "process, MB.", "",
+           "process, MB." + (f" {meta['note']}." if meta.get("note") else ""), "",
            "| methods | " + " | ".join(f"{lab}: {n} ({meta['logs'][n]} frames)"
                                       for lab in labels for n in logs)
            + " | " + " | ".join(f"{lab}: 60 s / 10 s" for lab in labels) + " |",
