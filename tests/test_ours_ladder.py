@@ -141,4 +141,5 @@ def test_the_docs_findings_are_what_the_records_render() -> None:
     doc = (Path(lad.__file__).parents[2] / "docs" / "ours.md").read_text()
     real = json.loads(lad.REAL_JSON.read_text()) if lad.REAL_JSON.is_file() else None
     i, j = doc.index(lad.DOC_BEGIN) + len(lad.DOC_BEGIN), doc.index(lad.DOC_END)
-    assert doc[i:j].lstrip("\n") == lad.findings(rec, real)
+    blur = json.loads(lad.BLUR_JSON.read_text()) if lad.BLUR_JSON.is_file() else None
+    assert doc[i:j].lstrip("\n") == lad.findings(rec, real, blur)

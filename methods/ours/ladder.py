@@ -558,8 +558,13 @@ def real_table(real: dict[str, Any]) -> str:
 DOC_BEGIN, DOC_END = "<!-- ladder findings: begin -->", "<!-- ladder findings: end -->"
 
 
-def findings(rec: dict[str, Any], real: dict[str, Any] | None) -> str:
-    """The ladder's findings as bullets for docs/ours.md, every figure from the records."""
+BLUR_JSON = LADDER_JSON.parent / "ours_v2_blur.json"
+
+
+def findings(rec: dict[str, Any], real: dict[str, Any] | None,
+             blur: dict[str, Any] | None = None) -> str:
+    """The ladder's findings as bullets for docs/ours.md, every figure from the records
+    (``blur``: the ``ours_v2_blur`` weights' training record)."""
     out = []
     ln = rec.get("learn", {})
     for tgt in ("mineig", "response"):
@@ -624,6 +629,11 @@ def findings(rec: dict[str, Any], real: dict[str, Any] | None) -> str:
             f"AUC on real patches {_f3(r['auc_cnn'])} (min-eig {_f3(r['auc_min_eig'])}); a "
             f"synthetic checkerboard scores "
             + ", ".join(f"{v['median']:.2f} at blur {k} px" for k, v in pr.items()) + ".")
+    if blur and blur.get("cv"):
+        m = blur["cv"]["heldout"]["mean_per_sequence"]
+        out.append(f"* **Defocused training copies (`ours_v2_blur`)**: held-out AUC on the "
+                   f"synthetic flights {_f3(m['auc_cnn'])} (min-eig {_f3(m['auc_min_eig'])}; "
+                   f"grouped 3-fold, its own record `weights/ours_v2_blur.json`).")
     return "\n".join(out) + "\n"
 
 
@@ -698,7 +708,8 @@ def _main(argv: list[str] | None = None) -> int:
         if a.doc:
             text = a.doc.read_text()
             i, j = text.index(DOC_BEGIN) + len(DOC_BEGIN), text.index(DOC_END)
-            a.doc.write_text(text[:i] + "\n" + findings(rec, real) + text[j:])
+            blur = json.loads(BLUR_JSON.read_text()) if BLUR_JSON.is_file() else None
+            a.doc.write_text(text[:i] + "\n" + findings(rec, real, blur) + text[j:])
         return 0
     import torch
 
