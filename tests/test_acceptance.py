@@ -173,7 +173,8 @@ def test_choice_with_a_cache_key_is_made_once_per_process(cpu_class):
         assert len(calls) == 1
         assert choose(cache_key="other").backend is not first.backend  # another agreement
         assert choose().backend is not first.backend  # no key: never reused
-        cpu_class("intel_avx2")  # another class decides afresh
+        # another class decides afresh (whichever class this process already runs as)
+        cpu_class("intel_amx" if inf.cpu_class() == "intel_avx2" else "intel_avx2")
         assert choose(cache_key="k").backend is not first.backend
     finally:
         inf.clear_choices()
