@@ -77,20 +77,26 @@ def normalise_torch(x: torch.Tensor) -> torch.Tensor:
     return (x - mean) / std.clamp_min(STD_FLOOR)
 
 
+def square_symmetries(x: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+    """One of the 8 exact symmetries of the square per sample (``(B, C, S, S)`` tensor)."""
+    k = torch.randint(0, 4, (len(x),), generator=g)
+    flip = torch.randint(0, 2, (len(x),), generator=g).bool()
+    x = torch.where(flip[:, None, None, None], torch.flip(x, dims=(3,)), x)
+    for r in range(1, 4):
+        m = k == r
+        if m.any():
+            x[m] = torch.rot90(x[m], r, dims=(2, 3))
+    return x
+
+
 def augment_batch(raw: torch.Tensor, aug: nn.Module, g: torch.Generator) -> torch.Tensor:
     """``(B, 32, 32)`` uint8 -> augmented, normalised ``(B, 1, 32, 32)`` float32.
 
     Called on chunks of thousands of patches: kornia's cost is mostly per call.
     """
     x = raw[:, None].float() / 255.0
-    if AUGMENT["rot90_flip"]:  # one of the 8 exact symmetries of the square per patch
-        k = torch.randint(0, 4, (len(x),), generator=g)
-        flip = torch.randint(0, 2, (len(x),), generator=g).bool()
-        x = torch.where(flip[:, None, None, None], torch.flip(x, dims=(3,)), x)
-        for r in range(1, 4):
-            m = k == r
-            if m.any():
-                x[m] = torch.rot90(x[m], r, dims=(2, 3))
+    if AUGMENT["rot90_flip"]:
+        x = square_symmetries(x, g)
     x = aug(x).clamp(0.0, 1.0) * 255.0
     return normalise_torch(x)
 

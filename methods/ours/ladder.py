@@ -196,17 +196,10 @@ def targets(seqs: list[SeqData], parts: list[tuple[int, np.ndarray]], kind: str)
 
 # ------------------------------------------------------------------------------ training
 def symmetries(x, g):
-    """One of the 8 exact symmetries of the square per sample (``(B, C, S, S)`` tensor)."""
-    import torch
+    """One of the 8 exact symmetries of the square per sample (the trainer's own)."""
+    from methods.ours.fit import square_symmetries
 
-    k = torch.randint(0, 4, (len(x),), generator=g)
-    flip = torch.randint(0, 2, (len(x),), generator=g).bool()
-    x = torch.where(flip[:, None, None, None], torch.flip(x, dims=(3,)), x)
-    for r in range(1, 4):
-        m = k == r
-        if m.any():
-            x[m] = torch.rot90(x[m], r, dims=(2, 3))
-    return x
+    return square_symmetries(x, g)
 
 
 def fit_net(xt: np.ndarray, yt: np.ndarray, xv: np.ndarray, yv: np.ndarray, *, task: str,
