@@ -25,7 +25,7 @@ from bench.estimator import Measurement, merge_conf
 from bench.fusion import models
 from bench.fusion.eskf import ErrorStateEKF, ImuNoise, quat_to_R, quat_to_R_batch
 from bench.fusion.noise import camera_velocity_cov, mean_flow_pull_px
-from bench.logio import FlightLog
+from bench.logio import FlightLog, stated_floor_z_m
 from bench.metrics import resample
 from bench.trajectory import Trajectory
 
@@ -234,11 +234,7 @@ def log_floor_z_m(log: FlightLog) -> float:
     """The floor height (m, W) a log states: that of its range derived from mocap
     (``meta.provenance.derived.range.floor_z_m``: the readings are distances to that
     floor), else 0."""
-    meta = getattr(log, "meta", None) or {}
-    derived = (meta.get("provenance") or {}).get("derived") or {}
-    rng = derived.get("range") if isinstance(derived, dict) else None
-    z = rng.get("floor_z_m") if isinstance(rng, dict) else None
-    return float(z) if isinstance(z, int | float) and not isinstance(z, bool) else 0.0
+    return stated_floor_z_m(getattr(log, "meta", None) or {})
 
 
 def _initial_filter(log: FlightLog, c: Mapping[str, Any]) -> ErrorStateEKF:

@@ -47,7 +47,8 @@ from scipy.spatial.transform import Rotation, Slerp
 from bench.calib import CameraCalib
 from bench.errors import BenchError, LogError
 from bench.exactflow import ExactFlow
-from bench.logio import FlightLog, open_log
+from bench.logio import FlightLog, open_log, stated_floor_z_m
+from bench.results import atomic_write_bytes
 from bench.tracking import TRACKER_DEFAULTS, detect_orb, lk_params, orb_detector, track_lk
 
 #: Parameter names of the refinement, in the order of the parameter vector.
@@ -322,8 +323,7 @@ def _initial(log: FlightLog, floor_z_m: float | None) -> np.ndarray:
     cam = log.calib.camera
     dist = list(cam.distortion) + [0.0] * 5
     if floor_z_m is None:
-        derived = (log.meta.get("provenance", {}).get("derived", {}) or {}).get("range", {})
-        floor_z_m = float(derived.get("floor_z_m", 0.0)) if isinstance(derived, dict) else 0.0
+        floor_z_m = stated_floor_z_m(log.meta)
     return np.array([0.0, 0.0, 0.0, 0.0, cam.fx, cam.cx, cam.cy, dist[0], dist[1],
                      floor_z_m])
 
@@ -733,6 +733,4 @@ def _rederive_range(folder: Path, prov: dict, floor_z_m: float, doc: dict) -> st
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    atomic_write_bytes(path, text.encode())

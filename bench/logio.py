@@ -535,6 +535,16 @@ class FlightLog:
             )
 
 
+def stated_floor_z_m(meta: Mapping[str, Any]) -> float:
+    """The floor height (m, world frame) a log's meta.json states: that of its range derived
+    from mocap (``provenance.derived.range.floor_z_m``, which ``bench calibrate`` estimates;
+    the readings are distances to that floor), else 0 (a synthetic log's floor)."""
+    derived = (meta.get("provenance") or {}).get("derived") or {}
+    rng = derived.get("range") if isinstance(derived, dict) else None
+    z = rng.get("floor_z_m") if isinstance(rng, dict) else None
+    return float(z) if isinstance(z, int | float) and not isinstance(z, bool) else 0.0
+
+
 def derive_velocity(t_ns: np.ndarray, p_m: np.ndarray, *, window_s: float = 0.1) -> np.ndarray:
     """Velocity from noisy positions: zero-phase Savitzky-Golay derivative (cubic).
 

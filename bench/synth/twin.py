@@ -63,6 +63,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from bench.errors import DatasetError
+from bench.logio import stated_floor_z_m
 from bench.synth.render import LIGHT_EPS, homography_img_ground
 
 #: Seconds of replay before the first and after the last real frame.
@@ -76,9 +77,7 @@ _T_GRID_S = np.arange(0.0, 0.0301, 0.00025)
 def floor_z_m(log) -> float:
     """Height of the real floor in the log's world frame: the derived range's floor
     (``bench calibrate`` estimates it), else 0 (a synthetic log's floor)."""
-    derived = (log.meta.get("provenance", {}) or {}).get("derived", {}) or {}
-    rng = derived.get("range") if isinstance(derived, dict) else None
-    return float(rng.get("floor_z_m", 0.0)) if isinstance(rng, dict) else 0.0
+    return stated_floor_z_m(log.meta)
 
 
 def _poses_at(log, t_ns: np.ndarray, floor_m: float = 0.0
