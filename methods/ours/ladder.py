@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.synth import cache_root
 from methods.ours.train import (
     DEFAULT_CACHE,
     SeqData,
@@ -50,7 +51,7 @@ from methods.ours.train import (
 )
 
 LADDER_JSON = Path(__file__).parent / "weights" / "ladder.json"
-TRAIN_SUITE = Path(__file__).resolve().parents[2] / "datasets" / "cache" / "train"
+TRAIN_SUITE = cache_root() / "train"  # where bench datasets generate train puts it
 
 
 def load_seqs(suite_dir: Path = TRAIN_SUITE, max_windows: int = 40,

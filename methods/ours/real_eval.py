@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.synth import cache_root
 from methods.ours.train import (
     DEFAULT_CACHE,
     cached_tracks,
@@ -131,8 +132,7 @@ def main(argv: list[str] | None = None) -> int:
                          "the drift from the track the mocap poses predict over the floor "
                          "plane with the log's calibrated camera (gross bound, "
                          "labels.MOCAP_CUM_MAX_PX)")
-    ap.add_argument("--synthetic", type=Path, default=Path(__file__).resolve().parents[2]
-                    / "datasets" / "cache" / "train",
+    ap.add_argument("--synthetic", type=Path, default=cache_root() / "train",
                     help="train-suite folder whose score distribution is shown beside")
     ap.add_argument("--json", type=Path, help="record to write (one key per weight file)")
     a = ap.parse_args(argv)
